@@ -1,0 +1,66 @@
+"""Entry point of the ``hoi`` command (also ``python -m hoi_core``).
+
+Each command module in ``COMMAND_MODULES`` has ``register(sub)`` that adds its parsers to the
+root sub-parser collection (``sub``) and sets ``func`` on them. Modules import heavy libraries
+(torch, bpy, trimesh) inside their command functions, so ``hoi --help`` stays fast.
+
+Several modules may contribute to one command group (``hoi dataset check``, ``hoi dataset sdf``):
+they call :func:`group` to get (or create) the group's own sub-parser collection.
+"""
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+from hoi_core import __version__
+from hoi_core.errors import HoiError
+
+# One line per command module; add yours here.
+COMMAND_MODULES = [
+    "hoi_core.cli.doctor",
+]
+
+_GROUPS_ATTR = "_hoi_groups"
+
+
+def group(sub: argparse._SubParsersAction, name: str, help: str) -> argparse._SubParsersAction:
+    """Return the sub-parser collection of command group ``name`` (``hoi NAME ...``), creating it once."""
+    groups = getattr(sub, _GROUPS_ATTR, None)
+    if groups is None:
+        groups = {}
+        setattr(sub, _GROUPS_ATTR, groups)
+    if name not in groups:
+        p = sub.add_parser(name, help=help, description=help)
+        groups[name] = p.add_subparsers(dest=f"{name}_command", metavar="COMMAND", required=True)
+    return groups[name]
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="hoi",
+        description="HOI Toolkit: hand-object interaction reconstruction and synthesis.",
+    )
+    parser.add_argument("--version", action="version", version=f"hoi {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+    for name in COMMAND_MODULES:
+        importlib.import_module(name).register(sub)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        rc = args.func(args)
+    except HoiError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("interrupted", file=sys.stderr)
+        return 130
+    return int(rc or 0)
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

@@ -1,0 +1,52 @@
+import subprocess
+import sys
+
+import pytest
+
+from hoi_core import __version__
+from hoi_core.cli.main import main
+
+
+def test_version_flag(capsys):
+    with pytest.raises(SystemExit) as e:
+        main(["--version"])
+    assert e.value.code == 0
+    assert capsys.readouterr().out.strip() == f"hoi {__version__}"
+
+
+def test_python_m_entry_point():
+    r = subprocess.run([sys.executable, "-m", "hoi_core", "--version"], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    assert __version__ in r.stdout
+
+
+def test_unknown_command_fails(capsys):
+    with pytest.raises(SystemExit) as e:
+        main(["no-such-command"])
+    assert e.value.code == 2
+
+
+def test_doctor_passes(capsys):
+    rc = main(["doctor"])
+    out = capsys.readouterr().out
+    assert rc == 0, out
+    for name in ("numpy", "torch", "bpy", "trimesh", "OpenEXR", "EXR round trip", "bpy render"):
+        assert name in out
+    assert "BAD" not in out
+
+
+def test_doctor_reports_broken_module(monkeypatch, capsys):
+    from hoi_core.cli import doctor
+
+    real = doctor.importlib.import_module
+
+    def fake(name, *a, **k):
+        if name == "trimesh":
+            raise ImportError("No module named 'trimesh'")
+        return real(name, *a, **k)
+
+    monkeypatch.setattr(doctor.importlib, "import_module", fake)
+    rc = main(["doctor", "--no-render"])
+    out = capsys.readouterr().out
+    assert rc == 1
+    assert "BAD trimesh" in out and "make venv" in out
