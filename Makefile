@@ -35,6 +35,9 @@ test: $(STAMP)
 doctor: $(STAMP)
 	$(VENV)/bin/hoi doctor
 
+extension: $(STAMP)
+	$(PY) tools/build_extension.py --out-dir build
+
 bench: $(STAMP)
 	@for b in bench/*.py; do echo "== $$b"; $(PY) $$b || exit 1; done
 

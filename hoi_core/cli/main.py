@@ -18,7 +18,16 @@ from hoi_core.errors import HoiError
 
 # One line per command module; add yours here.
 COMMAND_MODULES = [
+    "hoi_core.cli.scene",
+    "hoi_core.cli.plan",
     "hoi_core.cli.doctor",
+    "hoi_core.cli.result",
+    "hoi_core.cli.objects",
+    "hoi_core.cli.eval",
+    "hoi_core.cli.dataset_sdf",
+    "hoi_core.cli.render",
+    "hoi_core.cli.dataset_check",
+    "hoi_core.cli.train", "hoi_core.cli.reconstruct", "hoi_core.cli.eval_models",
 ]
 
 _GROUPS_ATTR = "_hoi_groups"

@@ -1,0 +1,104 @@
+"""OpenCV <-> Blender cameras: the one place the add-on converts camera conventions.
+
+OpenCV (all project data): x right, y down, z forward; K = [[fx,0,cx],[0,fy,cy],[0,0,1]] in pixels
+with the origin at the top-left image corner (pixel (u, v) covers [u, u+1) x [v, v+1)); ``cTw``
+maps world points into the camera. Blender: the camera looks down its local -z with +y up;
+intrinsics are a focal length in mm over a sensor width, a shift in units of the image width
+(sensor fit HORIZONTAL) and a pixel aspect ratio for fx != fy.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+SENSOR_WIDTH_MM = 36.0
+#: OpenCV camera axes expressed in Blender camera axes (and back): flip y and z
+CV_TO_BL = np.diag([1.0, -1.0, -1.0, 1.0])
+
+
+def opencv_to_blender(K, cTw, width: int, height: int) -> dict:
+    """Blender camera settings reproducing an OpenCV camera.
+
+    Returns ``matrix_world`` (4x4 numpy, the Blender camera object's world matrix), ``lens``
+    (mm), ``sensor_width`` (mm, sensor fit HORIZONTAL), ``shift_x``, ``shift_y``,
+    ``pixel_aspect_x``, ``pixel_aspect_y`` (render settings; both >= 1), ``resolution_x``,
+    ``resolution_y``.
+    """
+    K = np.asarray(K, dtype=np.float64)
+    cTw = np.asarray(cTw, dtype=np.float64)
+    fx, fy, cx, cy = K[0, 0], K[1, 1], K[0, 2], K[1, 2]
+    ycor = fx / fy  # Blender's pixel_aspect_y / pixel_aspect_x
+    if ycor >= 1.0:
+        asp_x, asp_y = 1.0, ycor
+    else:
+        asp_x, asp_y = 1.0 / ycor, 1.0
+    return {
+        "matrix_world": np.linalg.inv(cTw) @ CV_TO_BL,
+        "lens": fx * SENSOR_WIDTH_MM / width,
+        "sensor_width": SENSOR_WIDTH_MM,
+        "shift_x": (0.5 * width - cx) / width,
+        "shift_y": (cy - 0.5 * height) * ycor / width,
+        "pixel_aspect_x": asp_x,
+        "pixel_aspect_y": asp_y,
+        "resolution_x": int(width),
+        "resolution_y": int(height),
+    }
+
+
+def blender_to_opencv(matrix_world, lens: float, sensor_width: float, sensor_fit: str,
+                      shift_x: float, shift_y: float, width: int, height: int,
+                      pixel_aspect_x: float = 1.0, pixel_aspect_y: float = 1.0,
+                      sensor_height: float | None = None):
+    """The inverse of :func:`opencv_to_blender`: (K 3x3, cTw 4x4) of a Blender camera.
+
+    ``sensor_fit`` "AUTO" is resolved as Blender does (the larger pixel extent of the image, with
+    the sensor width); "VERTICAL" uses ``sensor_height``.
+    """
+    ycor = pixel_aspect_y / pixel_aspect_x
+    fit = sensor_fit
+    if fit == "AUTO":
+        fit = "HORIZONTAL" if width >= height * ycor else "VERTICAL"
+    viewfac = width if fit == "HORIZONTAL" else ycor * height
+    sensor = sensor_width
+    if sensor_fit == "VERTICAL":
+        sensor = sensor_height if sensor_height is not None else sensor_width
+    fx = lens / sensor * viewfac
+    fy = fx / ycor
+    cx = 0.5 * width - shift_x * viewfac
+    cy = 0.5 * height + shift_y * viewfac / ycor
+    K = np.array([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]])
+    wTc = np.asarray(matrix_world, dtype=np.float64) @ CV_TO_BL
+    return K, np.linalg.inv(wTc)
+
+
+def apply_to_camera(cam_obj, scene, K, cTw, width: int, height: int, set_resolution: bool = True):
+    """Set a Blender camera object (and, optionally, the scene's render size) from OpenCV data."""
+    import mathutils
+
+    p = opencv_to_blender(K, cTw, width, height)
+    data = cam_obj.data
+    data.type = "PERSP"
+    data.sensor_fit = "HORIZONTAL"
+    data.sensor_width = p["sensor_width"]
+    data.lens = p["lens"]
+    data.shift_x = p["shift_x"]
+    data.shift_y = p["shift_y"]
+    cam_obj.matrix_world = mathutils.Matrix(p["matrix_world"].tolist())
+    cam_obj["hoi_resolution"] = [int(width), int(height)]
+    cam_obj["hoi_pixel_aspect"] = [p["pixel_aspect_x"], p["pixel_aspect_y"]]
+    if set_resolution:
+        r = scene.render
+        r.resolution_x, r.resolution_y, r.resolution_percentage = int(width), int(height), 100
+        r.pixel_aspect_x, r.pixel_aspect_y = p["pixel_aspect_x"], p["pixel_aspect_y"]
+    return p
+
+
+def camera_to_opencv(cam_obj, scene):
+    """(K, cTw, width, height) of a Blender camera object at the scene's render resolution."""
+    r = scene.render
+    w = int(round(r.resolution_x * r.resolution_percentage / 100))
+    h = int(round(r.resolution_y * r.resolution_percentage / 100))
+    d = cam_obj.data
+    K, cTw = blender_to_opencv(np.array(cam_obj.matrix_world), d.lens, d.sensor_width, d.sensor_fit,
+                               d.shift_x, d.shift_y, w, h, r.pixel_aspect_x, r.pixel_aspect_y,
+                               sensor_height=d.sensor_height)
+    return K, cTw, w, h

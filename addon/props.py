@@ -1,0 +1,82 @@
+"""Settings the panel edits (``scene.hoi``, saved with the .blend) and the state of the running
+background job (``window_manager.hoi_job``, runtime only)."""
+from __future__ import annotations
+
+import bpy
+from bpy.props import (BoolProperty, EnumProperty, FloatProperty, IntProperty, IntVectorProperty,
+                       PointerProperty, StringProperty)
+
+RIGS = [("dexycb", "Multi-view (DexYCB-like)", "Cameras 0.5-1.2 m around the hand"),
+        ("obman", "Single close view (ObMan-like)", "One camera close to the hand")]
+SIDES = [("right", "Right", ""), ("left", "Left", ""), ("random", "Random", "")]
+
+
+class HOI_PG_render(bpy.types.PropertyGroup):
+    mode: EnumProperty(
+        name="Mode",
+        items=[("PLAN", "Plan and render", "Sample new scenes from these settings (hoi render; "
+                "needs the toolkit's Python, set in the preferences)"),
+               ("PLANNED", "Render planned folder", "Render a folder made by `hoi plan` "
+                "(python -m render_jobs; works with Blender alone)")],
+        default="PLAN")
+    output_dir: StringProperty(name="Output folder", subtype="DIR_PATH",
+                               description="Dataset folder to write (frames/, index.jsonl, ...)")
+    planned_dir: StringProperty(name="Planned folder", subtype="DIR_PATH",
+                                description="A folder written by `hoi plan JOB.toml --out DIR`")
+    name: StringProperty(name="Name", default="blender")
+    frames: IntProperty(name="Frames", default=4, min=1, soft_max=10000)
+    seed: IntProperty(name="Seed", default=0, min=0)
+    views: IntProperty(name="Views", default=4, min=1, max=64)
+    rig: EnumProperty(name="Camera rig", items=RIGS, default="dexycb")
+    width: IntProperty(name="Width", default=256, min=16, max=8192, subtype="PIXEL")
+    height: IntProperty(name="Height", default=256, min=16, max=8192, subtype="PIXEL")
+    samples: IntProperty(name="Samples", default=16, min=1, max=4096)
+    denoise: BoolProperty(name="Denoise", default=True)
+    clutter: IntVectorProperty(name="Clutter", size=2, default=(0, 2), min=0, max=10,
+                               description="Distractor objects per frame (min, max)")
+    side: EnumProperty(name="Hand", items=SIDES, default="right")
+    categories: StringProperty(name="Objects", default="obman",
+                               description="Comma-separated categories or groups (obman, unseen, all)")
+    import_first: BoolProperty(name="Import first frame", default=True,
+                               description="Import the first rendered frame's ground truth when done")
+
+
+class HOI_PG_reconstruct(bpy.types.PropertyGroup):
+    checkpoint: StringProperty(name="Checkpoint", subtype="FILE_PATH",
+                               description="SVHO checkpoint (safetensors + JSON config)")
+    frame_dir: StringProperty(name="Frame folder", subtype="DIR_PATH",
+                              description="A rendered frame folder (DIR/frames/000000)")
+    views: StringProperty(name="Views", default="0,1,2,3",
+                          description="Comma-separated view indices to use")
+    out_dir: StringProperty(name="Result folder", subtype="DIR_PATH",
+                            description="Where to write the result (empty: a folder beside the frame)")
+
+
+class HOI_PG_settings(bpy.types.PropertyGroup):
+    render: PointerProperty(type=HOI_PG_render)
+    reconstruct: PointerProperty(type=HOI_PG_reconstruct)
+
+
+class HOI_PG_job(bpy.types.PropertyGroup):
+    running: BoolProperty(name="Running", default=False)
+    kind: StringProperty(name="Job")
+    progress: FloatProperty(name="Progress", default=0.0, min=0.0, max=1.0, subtype="FACTOR")
+    message: StringProperty(name="Status")
+    cancel_requested: BoolProperty(default=False)
+
+
+CLASSES = (HOI_PG_render, HOI_PG_reconstruct, HOI_PG_settings, HOI_PG_job)
+
+
+def register():
+    for c in CLASSES:
+        bpy.utils.register_class(c)
+    bpy.types.Scene.hoi = PointerProperty(type=HOI_PG_settings)
+    bpy.types.WindowManager.hoi_job = PointerProperty(type=HOI_PG_job)
+
+
+def unregister():
+    del bpy.types.WindowManager.hoi_job
+    del bpy.types.Scene.hoi
+    for c in reversed(CLASSES):
+        bpy.utils.unregister_class(c)

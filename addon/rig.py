@@ -1,0 +1,218 @@
+"""The hand as an armature: 16 bones named as MANO's joints, the mesh skinned to it.
+
+Two rigs:
+
+- **model rig** (:func:`hand_from_model`): the built-in hand model's own numpy arrays
+  (``hoi_core.hand.numpy_hand``). The mesh is stored in the rest pose with the model's skinning
+  weights and the armature is *posed* with the hand parameters, so Blender's armature deformation
+  reproduces the model's linear blend skinning exactly and artists can re-pose every joint.
+- **joints rig** (:func:`rig_from_joints`): for any mesh with known 21 keypoints (a
+  reconstruction, a MANO hand without the MANO file): bones at the stored joints, the current
+  shape as the rest pose, weights from the distance to the nearest bones.
+
+MANO's joint rotations are axis-angles about axes of the parent's rest frame, whose axes are the
+world's (rest joints carry no orientation). A Blender pose bone rotates in its own rest frame
+``B`` (y along the bone), so a MANO rotation ``R`` becomes the pose-bone rotation ``B^-1 R B``.
+"""
+from __future__ import annotations
+
+import bpy
+import mathutils
+import numpy as np
+
+from . import core
+
+# MANO's 16 joints in kinematic order (hoi_core.hand uses the same names).
+JOINT_NAMES = (
+    "wrist",
+    "index1", "index2", "index3",
+    "middle1", "middle2", "middle3",
+    "pinky1", "pinky2", "pinky3",
+    "ring1", "ring2", "ring3",
+    "thumb1", "thumb2", "thumb3",
+)
+PARENTS = (-1, 0, 1, 2, 0, 4, 5, 0, 7, 8, 0, 10, 11, 0, 13, 14)
+# position of each MANO joint in manopth's 21-keypoint order (wrist, thumb x4, index x4, ...)
+JOINT_TO_KEYPOINT = (0, 5, 6, 7, 9, 10, 11, 17, 18, 19, 13, 14, 15, 1, 2, 3)
+# tail of each bone: its child joint, the fingertip keypoint for distal joints, middle1 for the wrist
+TAIL_KEYPOINT = (9, 6, 7, 8, 10, 11, 12, 18, 19, 20, 14, 15, 16, 2, 3, 4)
+ARMATURE_KEY = "hoi_hand"  # custom property marking armatures built here
+
+
+def rodrigues(aa) -> np.ndarray:
+    """Axis-angle (3,) -> rotation matrix (3,3)."""
+    aa = np.asarray(aa, dtype=np.float64)
+    theta = float(np.linalg.norm(aa))
+    if theta < 1e-12:
+        return np.eye(3)
+    k = aa / theta
+    Kx = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
+    return np.eye(3) + np.sin(theta) * Kx + (1 - np.cos(theta)) * (Kx @ Kx)
+
+
+def _squeeze(a) -> np.ndarray:
+    a = np.asarray(a, dtype=np.float64)
+    return a[0] if a.ndim == 3 else a
+
+
+def _with_active(context, obj, mode: str):
+    """Make ``obj`` active and switch it to ``mode`` (returns the previous active object)."""
+    vl = context.view_layer
+    prev = vl.objects.active
+    vl.objects.active = obj
+    bpy.ops.object.mode_set(mode=mode)
+    return prev
+
+
+def build_armature(context, collection, name: str, heads, tails, track=None) -> bpy.types.Object:
+    """An armature object with 16 bones (``JOINT_NAMES``) from (16,3) heads and tails.
+
+    ``track(idblock)`` (optional) is called with every data-block created.
+    """
+    track = track or (lambda idb: idb)
+    arm = track(bpy.data.armatures.new(name))
+    arm.display_type = "OCTAHEDRAL"
+    obj = track(bpy.data.objects.new(name, arm))
+    collection.objects.link(obj)
+    obj.show_in_front = True
+    prev = _with_active(context, obj, "EDIT")
+    try:
+        ebones = []
+        for i, jn in enumerate(JOINT_NAMES):
+            eb = arm.edit_bones.new(jn)
+            eb.head = mathutils.Vector(heads[i])
+            tail = np.asarray(tails[i], dtype=np.float64)
+            if np.linalg.norm(tail - heads[i]) < 1e-4:  # degenerate: give the bone some length
+                tail = np.asarray(heads[i]) + np.array([0.0, 0.0, 0.005])
+            eb.tail = mathutils.Vector(tail)
+            eb.roll = 0.0
+            eb.use_deform = True
+            if PARENTS[i] >= 0:
+                eb.parent = ebones[PARENTS[i]]
+                eb.use_connect = False
+            ebones.append(eb)
+    finally:
+        bpy.ops.object.mode_set(mode="OBJECT")
+        context.view_layer.objects.active = prev
+    obj[ARMATURE_KEY] = 1
+    return obj
+
+
+def skin(mesh_obj, arm_obj, weights: np.ndarray, threshold: float = 1e-4) -> None:
+    """Vertex groups (one per joint) from (V,16) weights, an Armature modifier, parent."""
+    weights = np.asarray(weights, dtype=np.float64)
+    for j, jn in enumerate(JOINT_NAMES):
+        vg = mesh_obj.vertex_groups.new(name=jn)
+        col = weights[:, j]
+        idx = np.nonzero(col > threshold)[0]
+        # group vertices with equal weights into one call (rigid regions have weight exactly 1)
+        vals, inv = np.unique(np.round(col[idx], 6), return_inverse=True)
+        for k, w in enumerate(vals):
+            vg.add(idx[inv == k].tolist(), float(w), "REPLACE")
+    mod = mesh_obj.modifiers.new("Armature", "ARMATURE")
+    mod.object = arm_obj
+    mod.use_vertex_groups = True
+    mesh_obj.parent = arm_obj
+    mesh_obj.matrix_parent_inverse = mathutils.Matrix.Identity(4)
+    mesh_obj.matrix_basis = mathutils.Matrix.Identity(4)
+
+
+def pose_armature(arm_obj, global_orient=None, hand_pose=None) -> None:
+    """Pose a model rig with MANO parameters (axis-angles; None keeps that part's rotation)."""
+    rots = {}
+    if global_orient is not None:
+        rots[0] = rodrigues(global_orient)
+    if hand_pose is not None:
+        hp = np.asarray(hand_pose, dtype=np.float64).reshape(15, 3)
+        for j in range(1, 16):
+            rots[j] = rodrigues(hp[j - 1])
+    for j, R in rots.items():
+        pb = arm_obj.pose.bones[JOINT_NAMES[j]]
+        B = np.array(pb.bone.matrix_local.to_3x3())
+        basis = B.T @ R @ B
+        pb.rotation_mode = "QUATERNION"
+        pb.rotation_quaternion = mathutils.Matrix(basis.tolist()).to_quaternion()
+        pb.location = (0.0, 0.0, 0.0)
+        pb.scale = (1.0, 1.0, 1.0)
+
+
+def model_rest(side: str, betas):
+    """(rest vertices (V,3), faces, weights (V,16), keypoints21 at rest) of the built-in hand."""
+    nh = core.numpy_hand()
+    if nh is None:
+        raise RuntimeError("the built-in hand model (hoi_core.hand.numpy_hand) is not available")
+    arrays = nh.builtin_arrays(side)
+    z3, z45 = np.zeros(3), np.zeros(45)
+    betas = np.zeros(10) if betas is None else np.asarray(betas, dtype=np.float64)
+    v, j = nh.forward_numpy(arrays, z3, z45, betas, z3)
+    return _squeeze(v), np.asarray(arrays["faces"]), np.asarray(arrays["weights"]), _squeeze(j)
+
+
+def model_posed(side: str, global_orient, hand_pose, betas, transl):
+    """(vertices, keypoints21) of the built-in hand for the given parameters (world, metres)."""
+    nh = core.numpy_hand()
+    arrays = nh.builtin_arrays(side)
+    v, j = nh.forward_numpy(arrays, np.asarray(global_orient, float), np.asarray(hand_pose, float),
+                            np.asarray(betas, float), np.asarray(transl, float))
+    return _squeeze(v), _squeeze(j)
+
+
+def hand_from_model(context, collection, mesh_factory, name: str, side: str, global_orient,
+                    hand_pose, betas, transl, track=None):
+    """A model rig posed with the parameters. ``mesh_factory(name, vertices, faces)`` makes the
+    mesh object (linked into ``collection``). Returns (armature object, mesh object)."""
+    v0, faces, weights, kp0 = model_rest(side, betas)
+    heads = kp0[list(JOINT_TO_KEYPOINT)]
+    tails = kp0[list(TAIL_KEYPOINT)]
+    arm_obj = build_armature(context, collection, name, heads, tails, track)
+    arm_obj.matrix_world = mathutils.Matrix.Translation(mathutils.Vector(np.asarray(transl, float)))
+    mesh_obj = mesh_factory(f"{name} mesh", v0, faces)
+    skin(mesh_obj, arm_obj, weights)
+    pose_armature(arm_obj, global_orient, hand_pose)
+    arm_obj["hoi_rig"] = "model"
+    arm_obj["hoi_side"] = side
+    arm_obj["hoi_betas"] = [float(b) for b in np.asarray(betas, float)]
+    return arm_obj, mesh_obj
+
+
+def _segment_distances(points, heads, tails) -> np.ndarray:
+    """(N,B) distances from points to bone segments."""
+    ab = tails - heads                                   # (B,3)
+    ap = points[:, None, :] - heads[None]                # (N,B,3)
+    t = np.clip((ap * ab[None]).sum(-1) / np.maximum((ab * ab).sum(-1), 1e-12)[None], 0.0, 1.0)
+    closest = heads[None] + t[..., None] * ab[None]
+    return np.linalg.norm(points[:, None, :] - closest, axis=-1)
+
+
+def nearest_bone_weights(vertices, heads, tails, falloff: float = 0.004, keep: int = 3) -> np.ndarray:
+    """(V,16) smooth weights from the distance to the nearest bones (``keep`` nearest, exp falloff)."""
+    d = _segment_distances(np.asarray(vertices, float), np.asarray(heads, float), np.asarray(tails, float))
+    w = np.exp(-(d - d.min(axis=1, keepdims=True)) / falloff)
+    if keep < w.shape[1]:
+        cut = np.sort(w, axis=1)[:, -keep][:, None]
+        w = np.where(w >= cut, w, 0.0)
+    w[w < 1e-3] = 0.0
+    return w / w.sum(axis=1, keepdims=True)
+
+
+def rig_from_joints(context, collection, mesh_obj, name: str, joints21, track=None):
+    """A joints rig for an existing mesh object (world coordinates, identity transforms)."""
+    kp = np.asarray(joints21, dtype=np.float64)
+    heads = kp[list(JOINT_TO_KEYPOINT)]
+    tails = kp[list(TAIL_KEYPOINT)]
+    arm_obj = build_armature(context, collection, name, heads, tails, track)
+    verts = np.empty(len(mesh_obj.data.vertices) * 3)
+    mesh_obj.data.vertices.foreach_get("co", verts)
+    skin(mesh_obj, arm_obj, nearest_bone_weights(verts.reshape(-1, 3), heads, tails))
+    arm_obj["hoi_rig"] = "joints"
+    return arm_obj
+
+
+def joint_positions(arm_obj) -> np.ndarray:
+    """(16,3) world positions of the posed joints (bone heads), MANO order."""
+    M = np.array(arm_obj.matrix_world)
+    out = []
+    for jn in JOINT_NAMES:
+        h = np.array(arm_obj.pose.bones[jn].head)
+        out.append(M[:3, :3] @ h + M[:3, 3])
+    return np.array(out)

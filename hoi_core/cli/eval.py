@@ -1,0 +1,74 @@
+"""``hoi eval meshes``: reconstruction metrics (Chamfer cm², F-score) under the published protocols.
+
+The ``eval`` group is shared: other modules add ``hoi eval multiview`` / ``hoi eval ae`` to it.
+"""
+from __future__ import annotations
+
+import json
+import os
+import sys
+from pathlib import Path
+
+
+def register(sub) -> None:
+    from hoi_core.cli.main import group
+
+    g = group(sub, "eval", "evaluate reconstructions (Chamfer cm², F-score) under published protocols")
+    p = g.add_parser(
+        "meshes", help="compare predicted and ground-truth meshes (one pair or two folders of results)",
+        description="Compare predicted meshes with ground truth. PRED and GT are two mesh files "
+                    "(.npz/.ply/.obj...), two result folders (result.json), or two folders of result "
+                    "folders matched by name. Chamfer = mean squared NN distance GT->pred + pred->GT "
+                    "in cm^2 on N area-weighted samples; F-score at 1/5 mm (hand) and 5/10 mm (object). "
+                    "Failed or missing meshes are counted in 'failures', never dropped silently.")
+    p.add_argument("--pred", required=True, help="predicted mesh file, result folder, or folder of them")
+    p.add_argument("--gt", required=True, help="ground-truth mesh file, result folder, or folder of them")
+    p.add_argument("--part", choices=("hand", "object", "both"), default=None,
+                   help="which part to evaluate (default: both for result folders; required for files)")
+    p.add_argument("--align", choices=("gf", "hand-frame"), default="gf",
+                   help="gf: scale+translation ICP of pred hand to GT hand, applied to the object "
+                        "(gSDF/AlignSDF); hand-frame: no alignment (iHOI). Default gf.")
+    p.add_argument("--samples", type=int, default=30_000, help="surface samples per mesh (default 30000)")
+    p.add_argument("--seed", type=int, default=0, help="sampling seed (default 0)")
+    p.add_argument("--interaction", action="store_true",
+                   help="also report penetration depth, intersection volume and contact (result folders)")
+    p.add_argument("--out", default=None, help="write the JSON here (a CSV with one row per sample "
+                                               "is written beside it for folders); default: print")
+    p.add_argument("--csv", default=None, help="CSV path (default: --out with .csv)")
+    p.set_defaults(func=run_meshes)
+
+
+def run_meshes(args) -> int:
+    from hoi_core.errors import InputError
+    from hoi_core.eval.evaluate import evaluate_paths, write_csv
+
+    if args.samples < 100:
+        raise InputError(f"--samples must be at least 100, got {args.samples}")
+    pred, gt = Path(args.pred), Path(args.gt)
+    part = args.part
+    if part is None:
+        if pred.is_file() or gt.is_file():
+            raise InputError("--part: two mesh files are one part; say --part hand or --part object")
+        part = "both"
+    res = evaluate_paths(pred, gt, part=part, align=args.align, n=args.samples, seed=args.seed,
+                         interaction=args.interaction)
+    text = json.dumps(res, indent=2)
+    if args.out:
+        out = Path(args.out)
+        if out.parent and not out.parent.exists():
+            raise InputError(f"--out {out}: folder {out.parent} does not exist")
+        tmp = out.with_name(f".{out.name}.tmp-{os.getpid()}")
+        tmp.write_text(text + "\n")
+        os.replace(tmp, out)
+        if res["mode"] == "folders" or args.csv:
+            write_csv(res, args.csv or out.with_suffix(".csv"))
+    else:
+        print(text)
+        if args.csv:
+            write_csv(res, args.csv)
+    n_fail = len(res.get("failures", []))
+    if n_fail:
+        print(f"{n_fail} failure(s): " + "; ".join(
+            f"{f.get('id', 'pair')}/{f['part']}: {f['reason']}" for f in res["failures"][:5]),
+            file=sys.stderr)
+    return 0

@@ -1,0 +1,84 @@
+"""``hoi train ae`` (P-VQ-VAE per part) and ``hoi train svho`` (the per-view classifier)."""
+from __future__ import annotations
+
+import argparse
+import json
+
+from hoi_core.errors import InputError
+
+
+def _overrides(items) -> dict:
+    out = {}
+    for it in items or []:
+        if "=" not in it:
+            raise InputError(f"--set {it!r}: expected KEY=VALUE (e.g. --set K=256)")
+        k, v = it.split("=", 1)
+        try:
+            out[k.strip()] = json.loads(v)
+        except json.JSONDecodeError:
+            out[k.strip()] = v
+    return out
+
+
+def _common(p: argparse.ArgumentParser, steps: int):
+    p.add_argument("--dataset", required=True, help="rendered dataset folder (with frames/*/sdf_<res>.npz)")
+    p.add_argument("--out", required=True, help="run folder: model.safetensors, train_state.safetensors, log.jsonl")
+    p.add_argument("--config", default="cpu", help="preset: cpu (default, sized for 2 CPU cores), paper, tiny")
+    p.add_argument("--set", action="append", metavar="KEY=VALUE", help="override one config field (repeatable)")
+    p.add_argument("--steps", type=int, default=steps, help=f"total optimisation steps (default {steps})")
+    p.add_argument("--batch", type=int, default=8)
+    p.add_argument("--lr", type=float, default=1e-3)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--split", default="train", help="dataset split to train on ('all' for every frame)")
+    p.add_argument("--resume", action="store_true", help="continue the run in --out")
+    p.add_argument("--ckpt-every", type=int, default=200, help="write checkpoints every N steps")
+    p.add_argument("--log-every", type=int, default=20)
+    p.add_argument("--device", default="auto", help="auto (cuda if available), cpu, cuda")
+    p.add_argument("--threads", type=int, default=0, help="torch CPU threads (0 = torch's default)")
+    p.add_argument("--quiet", action="store_true")
+
+
+def register(sub):
+    from hoi_core.cli.main import group
+    g = group(sub, "train", "train the models (P-VQ-VAE autoencoders, SVHO classifier)")
+    p = g.add_parser("ae", help="train a P-VQ-VAE on one part's TSDFs",
+                     description="Train the patchwise VQ-VAE on frames/*/sdf_<res>.npz of one part.")
+    _common(p, 2000)
+    p.add_argument("--part", required=True, choices=["hand", "object"])
+    p.set_defaults(func=cmd_ae)
+    p = g.add_parser("svho", help="train the SVHO per-view classifier (single view)",
+                     description="Train SVHO on (view, latent cube) pairs; targets come from the two autoencoders.")
+    _common(p, 3000)
+    p.add_argument("--ae-hand", help="trained hand P-VQ-VAE checkpoint (model.safetensors of `hoi train ae --part hand`)")
+    p.add_argument("--ae-object", help="trained object P-VQ-VAE checkpoint")
+    p.add_argument("--backbone", help="optional torchvision-format resnet18 weights (.safetensors; resnet_width 64)")
+    p.add_argument("--jitter", type=float, default=0.15, help="brightness/contrast jitter amplitude (0 = off)")
+    p.set_defaults(func=cmd_svho)
+
+
+def _threads(n):
+    if n:
+        import torch
+        torch.set_num_threads(n)
+
+
+def cmd_ae(args) -> int:
+    from hoi_core.train.ae import train_ae
+    _threads(args.threads)
+    r = train_ae(args.dataset, args.part, args.out, preset=args.config, steps=args.steps, batch=args.batch,
+                 lr=args.lr, seed=args.seed, split=None if args.split == "all" else args.split,
+                 resume=args.resume, ckpt_every=args.ckpt_every, log_every=args.log_every,
+                 device=args.device, overrides=_overrides(args.set), quiet=args.quiet)
+    print(f"checkpoint: {r['checkpoint']} (step {r['step']})")
+    return 0
+
+
+def cmd_svho(args) -> int:
+    from hoi_core.train.svho import train_svho
+    _threads(args.threads)
+    r = train_svho(args.dataset, args.ae_hand, args.ae_object, args.out, preset=args.config, steps=args.steps,
+                   batch=args.batch, lr=args.lr, seed=args.seed, split=None if args.split == "all" else args.split,
+                   resume=args.resume, ckpt_every=args.ckpt_every, log_every=args.log_every, device=args.device,
+                   backbone=args.backbone, overrides=_overrides(args.set), jitter=args.jitter, quiet=args.quiet)
+    print(f"checkpoint: {r['checkpoint']} (step {r['step']})")
+    return 0

@@ -1,0 +1,246 @@
+"""Validate a rendered dataset (``hoi dataset check DIR``): every problem is a named :class:`Problem`.
+
+Codes (stable; docs/dataset-format.md lists them):
+
+=========================  =================================================================
+``not-a-dataset``          DIR has no dataset.json / index.jsonl, or dataset.json is wrong
+``version``                dataset.json or annotations.json has an unknown format/version
+``bad-index``              a line of index.jsonl is not JSON or lacks an "id"
+``duplicate-frame``        an id appears twice in index.jsonl
+``missing-frame``          index.jsonl lists a frame whose folder is missing
+``unindexed-frame``        a frame folder exists that index.jsonl does not list
+``missing-file``           a file of the layout is missing
+``bad-json``               a JSON file cannot be parsed or lacks a field
+``bad-image``              an image or EXR cannot be read
+``wrong-shape``            an array's shape or dtype differs from the camera / the format
+``nan``                    NaN or infinity in depth, normals, joints or cameras
+``bad-label``              mask values outside the label set
+``depth-mask-mismatch``    depth > 0 exactly where mask > 0 does not hold, or depth < 0
+``not-unit-normal``        foreground normals not unit length, or background normals not 0
+``camera-inconsistent``    K malformed, cTw not rigid, camera.json differs from scene.json,
+                           or joints2d differ from the projection of joints3d_world
+``view-count``             number of view folders differs from the scene's cameras
+=========================  =================================================================
+"""
+from __future__ import annotations
+
+import json
+import os
+from dataclasses import dataclass
+
+import numpy as np
+
+from hoi_core.data import format as fmt
+
+
+@dataclass(frozen=True)
+class Problem:
+    code: str
+    where: str
+    message: str
+
+    def __str__(self) -> str:
+        return f"{self.code}: {self.where}: {self.message}"
+
+
+def _json(path, problems, where):
+    try:
+        with open(path, encoding="utf-8") as f:
+            return json.load(f)
+    except FileNotFoundError:
+        problems.append(Problem("missing-file", where, f"{os.path.basename(path)} is missing"))
+    except (OSError, ValueError) as e:
+        problems.append(Problem("bad-json", where, f"{os.path.basename(path)}: {e}"))
+    return None
+
+
+def _rigid(T) -> bool:
+    T = np.asarray(T, dtype=np.float64)
+    if T.shape != (4, 4) or not np.isfinite(T).all():
+        return False
+    R = T[:3, :3]
+    return (np.allclose(R.T @ R, np.eye(3), atol=1e-4) and np.linalg.det(R) > 0
+            and np.allclose(T[3], [0, 0, 0, 1], atol=1e-6))
+
+
+def check_camera(cam, where, problems) -> bool:
+    try:
+        K = np.asarray(cam["K"], dtype=np.float64)
+        cTw = np.asarray(cam["cTw"], dtype=np.float64)
+        w, h = int(cam["width"]), int(cam["height"])
+    except (KeyError, TypeError, ValueError) as e:
+        problems.append(Problem("bad-json", where, f"camera.json needs K, cTw, width, height ({e})"))
+        return False
+    if K.shape != (3, 3) or cTw.shape != (4, 4):
+        problems.append(Problem("camera-inconsistent", where, f"K {K.shape} / cTw {cTw.shape}: need 3x3 / 4x4"))
+        return False
+    if not (np.isfinite(K).all() and np.isfinite(cTw).all()):
+        problems.append(Problem("nan", where, "camera K or cTw is not finite"))
+        return False
+    ok = True
+    if not (K[0, 0] > 0 and K[1, 1] > 0 and K[0, 1] == 0 and K[1, 0] == 0 and np.allclose(K[2], [0, 0, 1])):
+        problems.append(Problem("camera-inconsistent", where, f"K is not [[fx,0,cx],[0,fy,cy],[0,0,1]]: {K.tolist()}"))
+        ok = False
+    if not _rigid(cTw):
+        problems.append(Problem("camera-inconsistent", where, "cTw is not a rigid transform"))
+        ok = False
+    if w < 1 or h < 1:
+        problems.append(Problem("camera-inconsistent", where, f"width/height must be >= 1, got {w}x{h}"))
+        ok = False
+    return ok
+
+
+def check_view(vdir, where, scene_cam, ann_view, joints_w, problems, normal_tol=1e-3) -> None:
+    from hoi_core.data.reader import read_exr, read_png
+
+    for name in fmt.VIEW_FILES:
+        if not os.path.isfile(os.path.join(vdir, name)):
+            problems.append(Problem("missing-file", where, f"{name} is missing"))
+    cam = _json(os.path.join(vdir, fmt.CAMERA_JSON), problems, where)
+    cam_ok = cam is not None and check_camera(cam, where, problems)
+    if cam_ok and scene_cam is not None:
+        same = (np.allclose(cam["K"], scene_cam["K"]) and np.allclose(cam["cTw"], scene_cam["cTw"])
+                and cam["width"] == scene_cam["width"] and cam["height"] == scene_cam["height"])
+        if not same:
+            problems.append(Problem("camera-inconsistent", where, "camera.json differs from the scene.json camera"))
+    arrays = {}
+    for key, name, reader in (("rgb", fmt.RGB_PNG, read_png), ("mask", fmt.MASK_PNG, read_png),
+                              ("depth", fmt.DEPTH_EXR, read_exr), ("normal", fmt.NORMAL_EXR, read_exr)):
+        p = os.path.join(vdir, name)
+        if not os.path.isfile(p):
+            continue
+        try:
+            arrays[key] = reader(p, key)
+        except Exception as e:  # any unreadable file is reported, never crashes the checker
+            problems.append(Problem("bad-image", where, f"{name}: {type(e).__name__}: {e}"))
+    if not cam_ok:
+        return
+    H, W = int(cam["height"]), int(cam["width"])
+    expect = {"rgb": ((H, W, 3), np.uint8), "mask": ((H, W), np.uint8),
+              "depth": ((H, W), np.float32), "normal": ((H, W, 3), np.float32)}
+    for key, (shape, dtype) in expect.items():
+        a = arrays.get(key)
+        if a is not None and (a.shape != shape or a.dtype != dtype):
+            problems.append(Problem("wrong-shape", where, f"{key} is {a.dtype} {a.shape}, expected {np.dtype(dtype)} {shape}"))
+            arrays.pop(key)
+    mask, depth, normal = arrays.get("mask"), arrays.get("depth"), arrays.get("normal")
+    if mask is not None:
+        bad = sorted(set(np.unique(mask).tolist()) - set(fmt.LABEL_NAMES))
+        if bad:
+            problems.append(Problem("bad-label", where, f"mask has values {bad} outside {sorted(fmt.LABEL_NAMES)}"))
+    if depth is not None:
+        if not np.isfinite(depth).all():
+            problems.append(Problem("nan", where, f"depth has {int((~np.isfinite(depth)).sum())} non-finite pixels"))
+        elif (depth < 0).any():
+            problems.append(Problem("depth-mask-mismatch", where, "depth has negative values"))
+        elif mask is not None:
+            n_bad = int(((depth > 0) != (mask > 0)).sum())
+            if n_bad:
+                problems.append(Problem("depth-mask-mismatch", where,
+                                        f"{n_bad} pixels where (depth > 0) != (mask > 0)"))
+    if normal is not None:
+        if not np.isfinite(normal).all():
+            problems.append(Problem("nan", where, "normal has non-finite pixels"))
+        elif mask is not None:
+            nn = np.linalg.norm(normal, axis=-1)
+            fg = mask > 0
+            if fg.any() and np.abs(nn[fg] - 1).max() > normal_tol:
+                problems.append(Problem("not-unit-normal", where, f"foreground |n| deviates from 1 by {np.abs(nn[fg] - 1).max():.3g}"))
+            if (~fg).any() and nn[~fg].max() > 0:
+                problems.append(Problem("not-unit-normal", where, "background normals are not 0"))
+    if ann_view is not None and joints_w is not None:
+        uv = np.asarray(ann_view.get("joints2d", []), dtype=np.float64)
+        if uv.shape != (len(joints_w), 2) or not np.isfinite(uv).all():
+            problems.append(Problem("nan" if uv.size and not np.isfinite(uv).all() else "wrong-shape",
+                                    where, f"joints2d shape {uv.shape}"))
+        else:
+            K, cTw = np.asarray(cam["K"]), np.asarray(cam["cTw"])
+            pc = joints_w @ cTw[:3, :3].T + cTw[:3, 3]
+            proj = (pc @ K.T)[:, :2] / pc[:, 2:3]
+            err = np.abs(proj - uv).max()
+            if err > 1e-3:
+                problems.append(Problem("camera-inconsistent", where,
+                                        f"joints2d differ from the projection of joints3d_world by {err:.3g} px"))
+
+
+def check_frame(root, fid, problems) -> None:
+    fdir = fmt.frame_dir(root, fid)
+    where = f"frames/{fid}"
+    for name in fmt.FRAME_FILES:
+        if not os.path.isfile(os.path.join(fdir, name)):
+            problems.append(Problem("missing-file", where, f"{name} is missing"))
+    scene = _json(os.path.join(fdir, fmt.SCENE_JSON), problems, where)
+    ann = _json(os.path.join(fdir, fmt.ANNOTATIONS_JSON), problems, where)
+    cams = scene.get("cameras") if isinstance(scene, dict) else None
+    joints_w = None
+    ann_views = None
+    if isinstance(ann, dict):
+        if ann.get("format") != "hoi-annotations" or ann.get("version") != fmt.VERSION:
+            problems.append(Problem("version", where, f"annotations.json format/version {ann.get('format')!r}/{ann.get('version')!r}"))
+        try:
+            joints_w = np.asarray(ann["hand"]["joints3d_world"], dtype=np.float64)
+            ann_views = ann["views"]
+            for k in ("wTh",):
+                if not _rigid(ann["hand"][k]):
+                    problems.append(Problem("camera-inconsistent", where, f"hand.{k} is not rigid"))
+            if not _rigid(ann["object"]["wTo"]):
+                problems.append(Problem("camera-inconsistent", where, "object.wTo is not rigid"))
+        except (KeyError, TypeError, ValueError) as e:
+            problems.append(Problem("bad-json", where, f"annotations.json lacks {e}"))
+            joints_w = None
+        if joints_w is not None and (joints_w.shape != (21, 3) or not np.isfinite(joints_w).all()):
+            problems.append(Problem("nan" if joints_w.size == 63 else "wrong-shape", where,
+                                    f"joints3d_world must be finite (21, 3), got {joints_w.shape}"))
+            joints_w = None
+    vroot = os.path.join(fdir, "views")
+    names = sorted(os.listdir(vroot)) if os.path.isdir(vroot) else []
+    n_expected = len(cams) if isinstance(cams, list) else None
+    if n_expected is not None and len(names) != n_expected:
+        problems.append(Problem("view-count", where, f"{len(names)} view folders, scene.json has {n_expected} cameras"))
+    if ann_views is not None and n_expected is not None and len(ann_views) != n_expected:
+        problems.append(Problem("view-count", where, f"annotations.json has {len(ann_views)} views, scene has {n_expected}"))
+    for i, name in enumerate(names):
+        sc = cams[i] if isinstance(cams, list) and i < len(cams) else None
+        av = ann_views[i] if isinstance(ann_views, list) and i < len(ann_views) else None
+        check_view(os.path.join(vroot, name), f"{where}/views/{name}", sc, av, joints_w, problems)
+
+
+def check_dataset(root, max_frames: int | None = None) -> list[Problem]:
+    """All problems of the dataset at ``root`` (an empty list: valid)."""
+    root = os.fspath(root)
+    problems: list[Problem] = []
+    info = _json(os.path.join(root, fmt.DATASET_JSON), problems, ".")
+    if info is None:
+        return [Problem("not-a-dataset", root, "no readable dataset.json (render a planned job into it first)")]
+    if info.get("format") != fmt.FORMAT or info.get("version") != fmt.VERSION:
+        problems.append(Problem("version", "dataset.json",
+                                f"format {info.get('format')!r} version {info.get('version')!r}; this reader knows {fmt.FORMAT} {fmt.VERSION}"))
+        return problems
+    ipath = os.path.join(root, fmt.INDEX)
+    if not os.path.isfile(ipath):
+        return problems + [Problem("not-a-dataset", root, "index.jsonl is missing (no frame complete)")]
+    ids = []
+    with open(ipath, encoding="utf-8") as f:
+        for n, line in enumerate(f, 1):
+            if not line.strip():
+                continue
+            try:
+                fid = json.loads(line)["id"]
+                assert isinstance(fid, str)
+            except (ValueError, KeyError, TypeError, AssertionError):
+                problems.append(Problem("bad-index", f"index.jsonl:{n}", "not a JSON object with a string id"))
+                continue
+            if fid in ids:
+                problems.append(Problem("duplicate-frame", f"index.jsonl:{n}", f"frame {fid} listed twice"))
+                continue
+            ids.append(fid)
+    fr = os.path.join(root, fmt.FRAMES)
+    on_disk = {d for d in (os.listdir(fr) if os.path.isdir(fr) else []) if not d.startswith(".")}
+    for d in sorted(on_disk - set(ids)):
+        problems.append(Problem("unindexed-frame", f"frames/{d}", "folder exists but index.jsonl does not list it"))
+    for fid in ids[:max_frames] if max_frames else ids:
+        if fid not in on_disk:
+            problems.append(Problem("missing-frame", f"frames/{fid}", "listed in index.jsonl but the folder is missing"))
+            continue
+        check_frame(root, fid, problems)
+    return problems

@@ -1,0 +1,96 @@
+"""The on-disk dataset layout, version 1, in one place (docs/dataset-format.md explains it).
+
+Standard library only: ``render_jobs`` (inside Blender) writes with these names and
+``hoi_core.data.reader`` / ``check`` read with them.
+
+::
+
+    DIR/
+      dataset.json            {"format": "hoi-dataset", "version": 1, "labels": {...}, ...}
+      job.toml, plan.json     the planned job (hoi plan)
+      plan/000000/...         the planned SceneSpecs and meshes
+      textures/<name>.png     image textures and backgrounds the specs reference ("skimage:<name>")
+      index.jsonl             one JSON line per COMPLETE frame: {"id", "split", "views", ...}
+      errors.jsonl            one JSON line per failed frame attempt: {"id", "error", "traceback"}
+      frames/000000/
+        scene.json            the SceneSpec this frame was rendered from (mesh paths rewritten)
+        annotations.json      hand parameters, wTh, wTo, joints (world, hand, per view 2D), objects
+        meshes/hand.ply       hand mesh, WORLD frame, metres (binary little-endian PLY)
+        meshes/object.ply     target object mesh, WORLD frame, metres
+        views/00/
+          rgb.png             8-bit sRGB, H x W x 3
+          mask.png            uint8 labels (LABELS), H x W
+          depth.exr           float32 channel "Z": camera-frame z in metres; DEPTH_BACKGROUND where
+                              nothing was hit
+          normal.exr          float32 channels "X","Y","Z": unit normals in the OpenCV camera
+                              frame (facing the camera: z < 0 for visible surfaces); 0 background
+          camera.json         {"K", "cTw", "width", "height", "name"}
+      frames/.tmp-000000/     a frame being written (never read; removed on restart)
+"""
+from __future__ import annotations
+
+import os
+
+FORMAT = "hoi-dataset"
+VERSION = 1
+
+LABELS = {"background": 0, "hand": 1, "object": 2, "distractor": 3, "table": 4}
+LABEL_NAMES = {v: k for k, v in LABELS.items()}
+DEPTH_BACKGROUND = 0.0  # depth.exr value where no surface was hit (mask == 0)
+NORMAL_BACKGROUND = (0.0, 0.0, 0.0)
+
+DATASET_JSON = "dataset.json"
+PLAN_JSON = "plan.json"
+JOB_TOML = "job.toml"
+INDEX = "index.jsonl"
+ERRORS = "errors.jsonl"
+FRAMES = "frames"
+TEXTURES = "textures"
+TEMP_PREFIX = ".tmp-"
+
+SCENE_JSON = "scene.json"
+ANNOTATIONS_JSON = "annotations.json"
+HAND_PLY = "meshes/hand.ply"
+OBJECT_PLY = "meshes/object.ply"
+FRAME_FILES = (SCENE_JSON, ANNOTATIONS_JSON, HAND_PLY, OBJECT_PLY)
+
+RGB_PNG = "rgb.png"
+MASK_PNG = "mask.png"
+DEPTH_EXR = "depth.exr"
+NORMAL_EXR = "normal.exr"
+CAMERA_JSON = "camera.json"
+VIEW_FILES = (RGB_PNG, MASK_PNG, DEPTH_EXR, NORMAL_EXR, CAMERA_JSON)
+DEPTH_CHANNELS = ("Z",)
+NORMAL_CHANNELS = ("X", "Y", "Z")
+
+
+def dataset_info() -> dict:
+    """The content of DIR/dataset.json."""
+    return {
+        "format": FORMAT,
+        "version": VERSION,
+        "labels": dict(LABELS),
+        "depth": {"unit": "m", "kind": "camera-z", "background": DEPTH_BACKGROUND},
+        "normal": {"frame": "camera-opencv", "background": list(NORMAL_BACKGROUND)},
+        "camera": {"convention": "opencv", "pixel_centre": 0.5, "extrinsics": "cTw"},
+    }
+
+
+def view_name(i: int) -> str:
+    return f"{int(i):02d}"
+
+
+def frame_dir(root, frame_id: str) -> str:
+    return os.path.join(os.fspath(root), FRAMES, frame_id)
+
+
+def temp_frame_dir(root, frame_id: str) -> str:
+    return os.path.join(os.fspath(root), FRAMES, TEMP_PREFIX + frame_id)
+
+
+def view_dir(root, frame_id: str, i: int) -> str:
+    return os.path.join(frame_dir(root, frame_id), "views", view_name(i))
+
+
+def textures_dir(root) -> str:
+    return os.path.join(os.fspath(root), TEXTURES)

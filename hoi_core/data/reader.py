@@ -1,0 +1,286 @@
+"""Read a rendered dataset for training: frames, views, cameras, annotations, wrist-centred crops.
+
+::
+
+    ds = Dataset("out/demo")                 # complete frames from index.jsonl
+    fr = ds.frame(ds.ids[0])                 # or ds[0]; ds.split("train")
+    v = fr.views[0]
+    v.rgb (H,W,3) uint8, v.mask (H,W) uint8, v.depth (H,W) float32 m, v.normal (H,W,3) float32,
+    v.K (3,3), v.cTw (4,4), v.joints2d (21,2)
+    fr.annotations, fr.scene, fr.wTh, fr.wTo, fr.joints3d_world, fr.hand_mesh(), fr.object_mesh()
+    c = wrist_crop(v, out_size=224)          # dict rgb/mask/depth/normal + K adjusted for the crop
+
+Layout and conventions: hoi_core/data/format.py and docs/dataset-format.md.
+"""
+from __future__ import annotations
+
+import json
+import os
+from dataclasses import dataclass, field
+from functools import cached_property
+
+import numpy as np
+
+from hoi_core.data import format as fmt
+from hoi_core.errors import InputError
+
+
+def read_png(path, key: str = "") -> np.ndarray:
+    from PIL import Image
+
+    with Image.open(path) as im:
+        a = np.array(im)
+    if key == "rgb" and a.ndim == 3 and a.shape[2] == 4:
+        a = a[..., :3]
+    return a
+
+
+def read_exr(path, key: str) -> np.ndarray:
+    """depth.exr → (H,W) float32; normal.exr → (H,W,3) float32."""
+    import OpenEXR
+
+    with OpenEXR.File(os.fspath(path), separate_channels=True) as f:
+        ch = {n: np.asarray(c.pixels) for n, c in f.parts[0].channels.items()}
+    names = fmt.DEPTH_CHANNELS if key == "depth" else fmt.NORMAL_CHANNELS
+    missing = [n for n in names if n not in ch]
+    if missing:
+        raise InputError(f"{path}: channels {missing} missing (has {sorted(ch)})")
+    if key == "depth":
+        return ch["Z"].astype(np.float32, copy=False)
+    return np.stack([ch[n] for n in names], axis=-1).astype(np.float32, copy=False)
+
+
+def read_ply(path) -> tuple[np.ndarray, np.ndarray]:
+    """Vertices (N,3) float32 and faces (F,3) int64 of a binary PLY written by render_jobs."""
+    with open(path, "rb") as f:
+        data = f.read()
+    end = data.index(b"end_header\n") + len(b"end_header\n")
+    header = data[:end].decode("ascii").splitlines()
+    if "format binary_little_endian 1.0" not in header:
+        raise InputError(f"{path}: only binary little-endian PLY is supported")
+    nv = int(next(h for h in header if h.startswith("element vertex")).split()[2])
+    nf = int(next(h for h in header if h.startswith("element face")).split()[2])
+    v = np.frombuffer(data, dtype="<f4", count=nv * 3, offset=end).reshape(nv, 3)
+    rec = np.frombuffer(data, dtype=[("n", "u1"), ("i", "<i4", (3,))], count=nf, offset=end + nv * 12)
+    if nf and (rec["n"] != 3).any():
+        raise InputError(f"{path}: only triangle faces are supported")
+    return v.copy(), rec["i"].astype(np.int64)
+
+
+@dataclass
+class View:
+    """One camera view of a frame; images load lazily on first access."""
+
+    dir: str
+    index: int
+    camera: dict
+    annotation: dict = field(default_factory=dict)
+
+    @property
+    def K(self) -> np.ndarray:
+        return np.asarray(self.camera["K"], dtype=np.float64)
+
+    @property
+    def cTw(self) -> np.ndarray:
+        return np.asarray(self.camera["cTw"], dtype=np.float64)
+
+    @property
+    def size(self) -> tuple[int, int]:
+        """(width, height)."""
+        return int(self.camera["width"]), int(self.camera["height"])
+
+    @cached_property
+    def rgb(self) -> np.ndarray:
+        return read_png(os.path.join(self.dir, fmt.RGB_PNG), "rgb")
+
+    @cached_property
+    def mask(self) -> np.ndarray:
+        return read_png(os.path.join(self.dir, fmt.MASK_PNG), "mask")
+
+    @cached_property
+    def depth(self) -> np.ndarray:
+        return read_exr(os.path.join(self.dir, fmt.DEPTH_EXR), "depth")
+
+    @cached_property
+    def normal(self) -> np.ndarray:
+        return read_exr(os.path.join(self.dir, fmt.NORMAL_EXR), "normal")
+
+    @property
+    def joints2d(self) -> np.ndarray:
+        return np.asarray(self.annotation["joints2d"], dtype=np.float64)
+
+
+class Frame:
+    def __init__(self, root: str, frame_id: str):
+        self.root, self.id = root, frame_id
+        self.dir = fmt.frame_dir(root, frame_id)
+        if not os.path.isdir(self.dir):
+            raise InputError(f"{self.dir}: frame folder not found")
+        self.annotations = _load_json(os.path.join(self.dir, fmt.ANNOTATIONS_JSON))
+        self.scene = _load_json(os.path.join(self.dir, fmt.SCENE_JSON))
+        views = []
+        for i, av in enumerate(self.annotations["views"]):
+            vdir = os.path.join(self.dir, "views", fmt.view_name(i))
+            views.append(View(vdir, i, _load_json(os.path.join(vdir, fmt.CAMERA_JSON)), av))
+        self.views = views
+
+    @property
+    def split(self) -> str:
+        return self.annotations.get("split", "train")
+
+    @property
+    def wTh(self) -> np.ndarray:
+        return np.asarray(self.annotations["hand"]["wTh"], dtype=np.float64)
+
+    @property
+    def wTo(self) -> np.ndarray:
+        return np.asarray(self.annotations["object"]["wTo"], dtype=np.float64)
+
+    @property
+    def joints3d_world(self) -> np.ndarray:
+        return np.asarray(self.annotations["hand"]["joints3d_world"], dtype=np.float64)
+
+    @property
+    def joints3d_hand(self) -> np.ndarray:
+        return np.asarray(self.annotations["hand"]["joints3d_hand"], dtype=np.float64)
+
+    def hand_mesh(self, frame: str = "world"):
+        """(vertices, faces) of the hand in the world frame ("world") or the hand frame ("hand")."""
+        v, f = read_ply(os.path.join(self.dir, fmt.HAND_PLY))
+        return (_apply(np.linalg.inv(self.wTh), v), f) if frame == "hand" else (v, f)
+
+    def object_mesh(self, frame: str = "world"):
+        """(vertices, faces) of the target object in the world frame or the hand frame ("hand")."""
+        v, f = read_ply(os.path.join(self.dir, fmt.OBJECT_PLY))
+        return (_apply(np.linalg.inv(self.wTh), v), f) if frame == "hand" else (v, f)
+
+    def __repr__(self) -> str:
+        return f"Frame({self.id!r}, {len(self.views)} views, split={self.split!r})"
+
+
+class Dataset:
+    """The complete frames of a rendered dataset folder, in index order."""
+
+    def __init__(self, root):
+        self.root = os.path.abspath(os.fspath(root))
+        info_path = os.path.join(self.root, fmt.DATASET_JSON)
+        if not os.path.isfile(info_path):
+            raise InputError(f"{self.root}: not a dataset (no {fmt.DATASET_JSON}); render a job into it first")
+        self.info = _load_json(info_path)
+        if self.info.get("format") != fmt.FORMAT or self.info.get("version") != fmt.VERSION:
+            raise InputError(f"{info_path}: format {self.info.get('format')!r} version "
+                             f"{self.info.get('version')!r}; this reader knows {fmt.FORMAT} {fmt.VERSION}")
+        self.entries = []
+        seen = set()
+        ipath = os.path.join(self.root, fmt.INDEX)
+        if os.path.isfile(ipath):
+            with open(ipath, encoding="utf-8") as f:
+                for line in f:
+                    if line.strip():
+                        e = json.loads(line)
+                        if e["id"] not in seen:
+                            seen.add(e["id"])
+                            self.entries.append(e)
+
+    @property
+    def ids(self) -> list[str]:
+        return [e["id"] for e in self.entries]
+
+    def split(self, name: str) -> list[str]:
+        return [e["id"] for e in self.entries if e.get("split", "train") == name]
+
+    def frame(self, frame_id: str) -> Frame:
+        return Frame(self.root, frame_id)
+
+    def __len__(self) -> int:
+        return len(self.entries)
+
+    def __getitem__(self, i: int) -> Frame:
+        return self.frame(self.entries[i]["id"])
+
+    def __iter__(self):
+        for e in self.entries:
+            yield self.frame(e["id"])
+
+
+# ------------------------------------------------------------------------------------- crops
+def crop_intrinsics(K, x0: float, y0: float, scale: float) -> np.ndarray:
+    """K of the crop whose top-left corner is at continuous pixel (x0, y0), resized by ``scale``
+    (output pixels per input pixel): u' = (u - x0) * scale."""
+    K = np.asarray(K, dtype=np.float64)
+    S = np.array([[scale, 0, -x0 * scale], [0, scale, -y0 * scale], [0, 0, 1.0]])
+    return S @ K
+
+
+def _sample(img: np.ndarray, xs: np.ndarray, ys: np.ndarray, bilinear: bool, fill=0) -> np.ndarray:
+    """Resample img at continuous coords (pixel centres at +0.5); outside → fill."""
+    H, W = img.shape[:2]
+    X, Y = np.meshgrid(xs, ys)
+    if not bilinear:
+        c, r = np.floor(X).astype(np.int64), np.floor(Y).astype(np.int64)
+        inside = (c >= 0) & (c < W) & (r >= 0) & (r < H)
+        out = img[np.clip(r, 0, H - 1), np.clip(c, 0, W - 1)].copy()
+        out[~inside] = fill
+        return out
+    fx, fy = X - 0.5, Y - 0.5
+    c0, r0 = np.floor(fx).astype(np.int64), np.floor(fy).astype(np.int64)
+    ax, ay = fx - c0, fy - r0
+    acc = 0.0
+    src = img.astype(np.float64)
+    inside = (X >= 0) & (X < W) & (Y >= 0) & (Y < H)
+    for dr, dc, w in ((0, 0, (1 - ay) * (1 - ax)), (0, 1, (1 - ay) * ax), (1, 0, ay * (1 - ax)), (1, 1, ay * ax)):
+        v = src[np.clip(r0 + dr, 0, H - 1), np.clip(c0 + dc, 0, W - 1)]
+        acc = acc + (w[..., None] if src.ndim == 3 else w) * v
+    acc[~inside] = fill
+    return np.clip(np.rint(acc), 0, 255).astype(img.dtype) if img.dtype == np.uint8 else acc.astype(img.dtype)
+
+
+def crop_view(view: View, center_uv, box_size: float, out_size: int = 224,
+              keys=("rgb", "mask", "depth", "normal")) -> dict:
+    """Square crop of side ``box_size`` input pixels centred on ``center_uv`` (continuous pixel
+    coordinates), resized to ``out_size``². RGB is bilinear; mask, depth and normals nearest
+    (labels and metric values are never blended). Outside the image: 0. Returns the arrays plus
+    ``K`` (adjusted), ``cTw``, ``box`` (x0, y0, side), ``joints2d`` in crop pixels."""
+    if box_size <= 0 or out_size < 1:
+        raise InputError(f"crop: box_size must be > 0 and out_size >= 1, got {box_size}, {out_size}")
+    cx, cy = float(center_uv[0]), float(center_uv[1])
+    x0, y0 = cx - box_size / 2.0, cy - box_size / 2.0
+    scale = out_size / float(box_size)
+    coords = (np.arange(out_size) + 0.5) / scale
+    xs, ys = x0 + coords, y0 + coords
+    out = {"K": crop_intrinsics(view.K, x0, y0, scale), "cTw": view.cTw, "box": (x0, y0, float(box_size)),
+           "width": out_size, "height": out_size}
+    for k in keys:
+        out[k] = _sample(getattr(view, k), xs, ys, bilinear=(k == "rgb"))
+    if view.annotation.get("joints2d") is not None:
+        out["joints2d"] = (view.joints2d - [x0, y0]) * scale
+    return out
+
+
+def wrist_crop(view: View, out_size: int = 224, box_m: float = 0.30, keys=("rgb", "mask", "depth", "normal"),
+               wrist_uv=None, wrist_z: float | None = None) -> dict:
+    """A crop centred on the projected wrist (joint 0), as the SVHO paper's inputs: the box side
+    covers ``box_m`` metres at the wrist depth (side_px = fx * box_m / z), so the hand has the same
+    scale in every view. ``wrist_uv``/``wrist_z`` override the annotation (e.g. a detector's)."""
+    if wrist_uv is None:
+        wrist_uv = view.joints2d[0]
+    if wrist_z is None:
+        wrist_z = float(view.annotation["joints_z"][0])
+    if not wrist_z > 0:
+        raise InputError(f"wrist_crop: the wrist is behind the camera (z = {wrist_z}) in view {view.index}")
+    side = float(view.K[0, 0]) * box_m / wrist_z
+    return crop_view(view, wrist_uv, side, out_size, keys)
+
+
+def _apply(T, p):
+    return np.asarray(p, dtype=np.float64) @ T[:3, :3].T + T[:3, 3]
+
+
+def _load_json(path):
+    try:
+        with open(path, encoding="utf-8") as f:
+            return json.load(f)
+    except FileNotFoundError:
+        raise InputError(f"{path}: not found") from None
+    except ValueError as e:
+        raise InputError(f"{path}: not valid JSON: {e}") from None

@@ -1,0 +1,149 @@
+"""Batch TSDFs for a rendered dataset (the engine behind ``hoi dataset sdf``).
+
+For each complete frame ``DIR/frames/<id>/`` (dataset layout: docs/dataset-format.md):
+``meshes/hand.ply`` and ``meshes/object.ply`` are in the WORLD frame; ``annotations.json`` holds
+``wTh``. Both meshes are mapped to the hand frame (``hTw = inverse(wTh)``) and their TSDFs on the
+hand-frame grid :func:`hoi_core.geometry.grid.hand_grid` are written to ``sdf_<res>.npz``:
+
+    hand, object   (R,R,R) float32, negative inside, clipped to ±trunc, index [i,j,k] = x,y,z
+    grid_res, grid_center (3,), grid_side, trunc, frame ("h")   grid metadata
+    version        1
+
+The file is written to a temporary name in the frame folder and renamed into place, so a frame
+either has a complete file or none. Frames that already have the file are skipped. A frame that
+fails (missing/broken mesh, bad wTh) is counted and reported, and the run goes on.
+"""
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+
+import numpy as np
+
+from hoi_core.errors import InputError
+from hoi_core.geometry.grid import DEFAULT_TRUNC, hand_grid
+
+SDF_VERSION = 1
+FRAMES = "frames"
+ANNOTATIONS = "annotations.json"
+HAND_PLY = os.path.join("meshes", "hand.ply")
+OBJECT_PLY = os.path.join("meshes", "object.ply")
+TEMP_PREFIX = ".tmp-"
+
+
+def sdf_filename(res: int) -> str:
+    return f"sdf_{int(res)}.npz"
+
+
+def _load_ply(path: Path):
+    import trimesh
+
+    if not path.is_file():
+        raise InputError(f"{path}: missing")
+    m = trimesh.load(path, force="mesh", process=False)
+    v, f = np.asarray(m.vertices, dtype=np.float64), np.asarray(m.faces, dtype=np.int64)
+    if len(v) == 0 or len(f) == 0:
+        raise InputError(f"{path}: empty mesh")
+    if not np.all(np.isfinite(v)):
+        raise InputError(f"{path}: vertices contain NaN or inf")
+    return v, f
+
+
+def _read_wTh(path: Path) -> np.ndarray:
+    if not path.is_file():
+        raise InputError(f"{path}: missing")
+    try:
+        ann = json.loads(path.read_text())
+    except json.JSONDecodeError as e:
+        raise InputError(f"{path}: not valid JSON ({e})") from None
+    if "wTh" not in ann:
+        raise InputError(f"{path}: no 'wTh'")
+    T = np.asarray(ann["wTh"], dtype=np.float64)
+    if T.shape != (4, 4) or not np.all(np.isfinite(T)):
+        raise InputError(f"{path}: wTh must be a finite 4x4 matrix, got shape {T.shape}")
+    return T
+
+
+def frame_tsdf(frame_dir, res: int = 64, trunc: float | None = None, sign: str = "auto") -> dict:
+    """{"hand": (R,R,R), "object": (R,R,R)} float32 TSDFs of one frame in the hand-frame grid."""
+    from hoi_core.geometry.sdf import mesh_to_tsdf
+    from hoi_core.geometry.transforms import apply, inverse
+
+    frame_dir = Path(frame_dir)
+    trunc = DEFAULT_TRUNC if trunc is None else float(trunc)
+    grid = hand_grid(res)
+    hTw = inverse(_read_wTh(frame_dir / ANNOTATIONS))
+    out = {}
+    for part, rel in (("hand", HAND_PLY), ("object", OBJECT_PLY)):
+        v, f = _load_ply(frame_dir / rel)
+        out[part] = mesh_to_tsdf(apply(hTw, v), f, grid, trunc, sign=sign)
+    return out
+
+
+def write_frame_sdf(frame_dir, res: int = 64, trunc: float | None = None, sign: str = "auto") -> Path:
+    frame_dir = Path(frame_dir)
+    trunc = DEFAULT_TRUNC if trunc is None else float(trunc)
+    grids = frame_tsdf(frame_dir, res, trunc, sign)
+    g = hand_grid(res)
+    target = frame_dir / sdf_filename(res)
+    tmp = frame_dir / f"{TEMP_PREFIX}{target.stem}-{os.getpid()}.npz"
+    try:
+        with open(tmp, "wb") as fh:
+            np.savez_compressed(fh, hand=grids["hand"], object=grids["object"],
+                                grid_res=np.int32(g.res), grid_center=np.asarray(g.center),
+                                grid_side=np.float64(g.side), trunc=np.float64(trunc),
+                                frame=np.str_("h"), version=np.int32(SDF_VERSION))
+        os.replace(tmp, target)
+    finally:
+        if tmp.exists():
+            tmp.unlink()
+    return target
+
+
+def load_frame_sdf(path) -> dict:
+    """Read an ``sdf_<res>.npz`` → {"hand", "object", "grid" (GridSpec), "trunc"}."""
+    from hoi_core.geometry.grid import GridSpec
+
+    with np.load(path, allow_pickle=False) as z:
+        grid = GridSpec(int(z["grid_res"]), tuple(z["grid_center"].tolist()), float(z["grid_side"]),
+                        str(z["frame"]))
+        return {"hand": z["hand"], "object": z["object"], "grid": grid, "trunc": float(z["trunc"])}
+
+
+def list_frames(root) -> list[Path]:
+    frames = Path(root) / FRAMES
+    if not frames.is_dir():
+        raise InputError(f"{root}: not a dataset folder (no {FRAMES}/ inside)")
+    return sorted(d for d in frames.iterdir() if d.is_dir() and not d.name.startswith("."))
+
+
+def process_dataset(root, res: int = 64, trunc: float | None = None, sign: str = "auto",
+                    overwrite: bool = False, progress: bool = True) -> dict:
+    """TSDFs for every frame; returns {"frames", "done", "skipped", "failed": [(id, reason)]}."""
+    if int(res) != res or res < 8 or res > 512:
+        raise InputError(f"--res must be an integer in [8, 512], got {res}")
+    g = hand_grid(int(res))
+    t = DEFAULT_TRUNC if trunc is None else float(trunc)
+    if not (np.isfinite(t) and t > 0.5 * g.voxel):
+        raise InputError(f"--trunc must be more than half a voxel ({0.5 * g.voxel:.4g} m), got {t}")
+    frames = list_frames(root)
+    rep = {"frames": len(frames), "done": 0, "skipped": 0, "failed": []}
+    todo = []
+    for d in frames:
+        if not overwrite and (d / sdf_filename(res)).is_file():
+            rep["skipped"] += 1
+        else:
+            todo.append(d)
+    it = todo
+    if progress:
+        from tqdm import tqdm
+
+        it = tqdm(todo, desc=f"sdf_{res}", unit="frame")
+    for d in it:
+        try:
+            write_frame_sdf(d, res, t, sign)
+            rep["done"] += 1
+        except (InputError, ValueError, OSError) as e:
+            rep["failed"].append((d.name, str(e)))
+    return rep

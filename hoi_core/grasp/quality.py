@@ -1,0 +1,240 @@
+"""Grasp quality figures: penetration, intersection volume, contact, distance, simulation.
+
+All inputs are in the object frame ``o`` (metres); the figures carry their units in their names.
+
+- ``max_penetration_mm`` / ``mean_penetration_mm``: depth of the hand vertices inside the object
+  (exact signed distance to the object mesh; G-HOP's maxD / avgD; mean over the inside vertices).
+- ``intersection_volume_cm3``: volume inside both meshes, voxelised at 1 mm on the region around
+  the penetrating hand vertices (iHOI / G-HOP "vol").
+- ``contact_regions``: hand regions (palm, thumb, index, middle, ring, pinky; a vertex belongs to
+  the part with its largest skinning weight) with a vertex within 2 mm of the object surface (or
+  inside it); ``n_contact_regions`` counts them, ``contact_fingertips`` counts the distal
+  phalanges in contact.
+- ``min_distance_mm``: smallest hand-object distance (0 when touching or penetrating).
+- ``sim_displacement_cm``: the object dropped under gravity with the hand fixed (pybullet): see
+  :func:`simulation_displacement`.
+"""
+from __future__ import annotations
+
+import contextlib
+import os
+import tempfile
+
+import numpy as np
+
+from hoi_core.grasp.sdf_grid import exact_sdf
+from hoi_core.hand import skeleton
+
+CONTACT_THRESHOLD = 0.002  # metres
+REGIONS = ("palm", "thumb", "index", "middle", "ring", "pinky")
+
+#: Goals (issue 4): a grasp passes when all of these hold.
+GOALS = {"max_penetration_mm": 2.0, "n_contact_regions": 3, "min_distance_mm": 5.0,
+         "sim_displacement_cm": 2.0}
+
+
+def part_labels(weights: np.ndarray) -> np.ndarray:
+    """(V,) joint index (MANO order, 0 = wrist/palm) with the largest skinning weight."""
+    return np.argmax(np.asarray(weights), axis=1)
+
+
+def region_of_part() -> np.ndarray:
+    """(16,) index into :data:`REGIONS` for each of the 16 joints."""
+    out = np.zeros(16, dtype=np.int64)
+    for name, idx in skeleton.FINGERS.items():
+        out[list(idx)] = REGIONS.index(name)
+    return out
+
+
+def intersection_volume(hand_v, hand_f, obj_v, obj_f, s_hand=None, pitch: float = 0.001) -> float:
+    """Volume (m³) inside both closed meshes, voxelised at ``pitch`` around the penetration."""
+    if s_hand is None:
+        s_hand = exact_sdf(hand_v, obj_v, obj_f)
+    inside = s_hand < 0
+    if not inside.any():
+        return 0.0
+    pts = hand_v[inside]
+    lo, hi = pts.min(0) - 0.006, pts.max(0) + 0.006
+    lo = np.maximum(lo, obj_v.min(0))
+    hi = np.minimum(hi, obj_v.max(0))
+    if np.any(hi <= lo):
+        return 0.0
+    ax = [np.arange(lo[i] + pitch / 2, hi[i], pitch) for i in range(3)]
+    q = np.stack(np.meshgrid(*ax, indexing="ij"), -1).reshape(-1, 3)
+    if len(q) > 2_000_000:  # keep memory bounded on huge overlaps: coarser voxels
+        return intersection_volume(hand_v, hand_f, obj_v, obj_f, s_hand, pitch * 2)
+    in_obj = exact_sdf(q, obj_v, obj_f) < 0
+    if not in_obj.any():
+        return 0.0
+    in_hand = exact_sdf(q[in_obj], hand_v, hand_f) < 0
+    return float(in_hand.sum()) * pitch ** 3
+
+
+def static_quality(hand_v: np.ndarray, hand_f: np.ndarray, labels: np.ndarray, obj_v: np.ndarray,
+                   obj_f: np.ndarray, volume: bool = True) -> dict:
+    """Penetration, intersection volume, contacts and distance of one posed hand (object frame)."""
+    s = exact_sdf(hand_v, obj_v, obj_f)
+    depth = np.maximum(-s, 0.0)
+    inside = s < 0
+    near = s <= CONTACT_THRESHOLD
+    reg = region_of_part()[labels]
+    regions = [REGIONS[r] for r in range(len(REGIONS)) if np.any(near & (reg == r))]
+    distal = [idx[2] for idx in skeleton.FINGERS.values()]
+    tips = sum(bool(np.any(near & (labels == j))) for j in distal)
+    q = {
+        "max_penetration_mm": float(depth.max() * 1000.0),
+        "mean_penetration_mm": float(depth[inside].mean() * 1000.0) if inside.any() else 0.0,
+        "n_inside_vertices": int(inside.sum()),
+        "min_distance_mm": float(max(s.min(), 0.0) * 1000.0),
+        "contact_regions": regions,
+        "n_contact_regions": len(regions),
+        "contact_fingertips": int(tips),
+    }
+    if volume:
+        q["intersection_volume_cm3"] = intersection_volume(hand_v, hand_f, obj_v, obj_f, s) * 1e6
+    return q
+
+
+def passes(q: dict, with_sim: bool = True) -> bool:
+    ok = (q["max_penetration_mm"] <= GOALS["max_penetration_mm"]
+          and q["n_contact_regions"] >= GOALS["n_contact_regions"]
+          and q["min_distance_mm"] <= GOALS["min_distance_mm"])
+    if with_sim and "sim_displacement_cm" in q:
+        ok = ok and q["sim_displacement_cm"] <= GOALS["sim_displacement_cm"]
+    return bool(ok)
+
+
+# ----------------------------------------------------------------------------------------------
+# simulation displacement (pybullet)
+# ----------------------------------------------------------------------------------------------
+@contextlib.contextmanager
+def _quiet_stdout():
+    """Silence C-level stdout (pybullet and V-HACD print progress there)."""
+    try:
+        fd = os.dup(1)
+    except OSError:  # no real stdout
+        yield
+        return
+    try:
+        with open(os.devnull, "w") as dn:
+            os.dup2(dn.fileno(), 1)
+            yield
+    finally:
+        os.dup2(fd, 1)
+        os.close(fd)
+
+
+class SimObject:
+    """Collision geometry of an object for pybullet, built once and reused for many grasps.
+
+    The object is its convex hull when that is close to the object (hull volume <= 1.1 x the
+    volume: bottles, cans, boxes, phones...), else a V-HACD convex decomposition (pybullet's
+    built-in ``vhacd``; bowls, mugs, drills...). ``pieces`` is a list of (vertices) convex hulls.
+    """
+
+    def __init__(self, vertices: np.ndarray, faces: np.ndarray, density: float = 500.0,
+                 vhacd_resolution: int = 40000):
+        import trimesh
+
+        m = trimesh.Trimesh(vertices, faces, process=False)
+        self.volume = float(m.volume)
+        self.mass = max(density * self.volume, 0.005)
+        self.com = np.asarray(m.center_mass)
+        hull = m.convex_hull
+        self.method = "convex_hull"
+        self.pieces = [np.asarray(hull.vertices)]
+        if hull.volume > 1.1 * self.volume:
+            pieces = self._vhacd(m, vhacd_resolution)
+            if pieces:
+                self.pieces, self.method = pieces, "vhacd"
+
+    @staticmethod
+    def _vhacd(m, resolution):
+        import pybullet as p
+        import trimesh
+
+        with tempfile.TemporaryDirectory() as d:
+            src, dst, log = (os.path.join(d, n) for n in ("in.obj", "out.obj", "log.txt"))
+            m.export(src)
+            cid = p.connect(p.DIRECT)
+            try:
+                with _quiet_stdout():
+                    p.vhacd(src, dst, log, resolution=resolution, maxNumVerticesPerCH=48,
+                            concavity=0.0015, physicsClientId=cid)
+            finally:
+                p.disconnect(cid)
+            if not os.path.exists(dst):
+                return []
+            pieces, cur = [], []
+            for line in open(dst):
+                if line.startswith("o "):
+                    if cur:
+                        pieces.append(np.array(cur))
+                    cur = []
+                elif line.startswith("v "):
+                    cur.append([float(x) for x in line.split()[1:4]])
+            if cur:
+                pieces.append(np.array(cur))
+        out = []
+        for pc in pieces:
+            if len(pc) >= 4:
+                try:
+                    h = trimesh.convex.convex_hull(pc)
+                except Exception:  # degenerate (flat) piece: skip it, it carries no volume
+                    continue
+                if h.volume > 1e-9:
+                    out.append(np.asarray(h.vertices))
+        return out
+
+
+def simulation_displacement(sim_obj: SimObject, hand_v: np.ndarray, hand_f: np.ndarray,
+                            seconds: float = 1.0, gravity=(0.0, 0.0, -9.81), hz: int = 240,
+                            friction: float = 0.8) -> float:
+    """Displacement (metres) of the object's centre of mass after ``seconds`` of simulation.
+
+    The hand is a static concave triangle mesh; the object a dynamic body made of the convex pieces
+    of ``sim_obj`` with mass density 500 kg/m³, starting at rest in the grasp. Gravity is along
+    -z of the object frame (the object is lifted upright as it stood on the table). Friction
+    coefficient ``friction`` (hand and object), 240 Hz steps. This is the protocol of Hasson et
+    al. / GraspTTA / G-HOP up to their unstated choices (duration, friction, gravity axis).
+    """
+    import pybullet as p
+
+    cid = p.connect(p.DIRECT)
+    try:
+        p.setGravity(*gravity, physicsClientId=cid)
+        p.setTimeStep(1.0 / hz, physicsClientId=cid)
+        hand_shape = p.createCollisionShape(
+            p.GEOM_MESH, vertices=np.asarray(hand_v, np.float64).tolist(),
+            indices=np.asarray(hand_f, np.int32).reshape(-1).tolist(),
+            flags=p.GEOM_FORCE_CONCAVE_TRIMESH, physicsClientId=cid)
+        hand = p.createMultiBody(0.0, hand_shape, physicsClientId=cid)
+        com = sim_obj.com
+        shapes = [p.createCollisionShape(p.GEOM_MESH, vertices=(pc - com).tolist(), physicsClientId=cid)
+                  for pc in sim_obj.pieces]
+        if len(shapes) == 1:
+            body = p.createMultiBody(sim_obj.mass, shapes[0], basePosition=com.tolist(), physicsClientId=cid)
+        else:
+            n = len(shapes)
+            body = p.createMultiBody(
+                sim_obj.mass * 1e-3, -1, basePosition=com.tolist(),
+                linkMasses=[sim_obj.mass / n] * n, linkCollisionShapeIndices=shapes,
+                linkVisualShapeIndices=[-1] * n, linkPositions=[[0, 0, 0]] * n,
+                linkOrientations=[[0, 0, 0, 1]] * n, linkInertialFramePositions=[[0, 0, 0]] * n,
+                linkInertialFrameOrientations=[[0, 0, 0, 1]] * n, linkParentIndices=[0] * n,
+                linkJointTypes=[p.JOINT_FIXED] * n, linkJointAxis=[[0, 0, 1]] * n,
+                physicsClientId=cid)
+            for li in range(-1, n):
+                for lj in range(li + 1, n):
+                    p.setCollisionFilterPair(body, body, li, lj, 0, physicsClientId=cid)
+        for b in (hand, body):
+            for li in range(-1, p.getNumJoints(b, physicsClientId=cid)):
+                p.changeDynamics(b, li, lateralFriction=friction, spinningFriction=0.001,
+                                 rollingFriction=0.0001, restitution=0.0, physicsClientId=cid)
+        start = np.array(p.getBasePositionAndOrientation(body, physicsClientId=cid)[0])
+        for _ in range(int(round(seconds * hz))):
+            p.stepSimulation(physicsClientId=cid)
+        end = np.array(p.getBasePositionAndOrientation(body, physicsClientId=cid)[0])
+        return float(np.linalg.norm(end - start))
+    finally:
+        p.disconnect(cid)

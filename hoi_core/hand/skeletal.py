@@ -1,0 +1,126 @@
+"""G-HOP's skeletal distance field and pose recovery from it.
+
+``skeletal_field(joints, grid)`` -> (B, J, D, D, D): the squared distance (m^2) from every grid
+sample to each joint, in the hand frame (``grid`` is a :class:`hoi_core.geometry.grid.GridSpec`,
+by default the project's hand grid). G-HOP (thesis Ch. 7) uses 15 channels at 16^3; its released
+code uses the 20 non-wrist keypoints, which :func:`field_joints` gives by default.
+
+``fit_pose_to_field(field, grid, model)`` recovers ``hand_pose`` (and optionally ``betas``) by
+Adam on  mean((H(theta) - field)^2) / side^4 + reg * ||theta||^2  (thesis: Adam, lr 1e-2,
+1000 steps, w = 1e-5). The hand's global pose is the identity (the field lives in frame h).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+WHICH = ("keypoints20", "joints15", "keypoints21")
+
+
+def _grid(grid):
+    if grid is None:
+        from hoi_core.geometry.grid import hand_grid
+        return hand_grid(32)
+    return grid
+
+
+def grid_points(grid, dtype=torch.float32, device=None) -> torch.Tensor:
+    """(D,D,D,3) sample positions of ``grid`` as a tensor."""
+    return torch.as_tensor(_grid(grid).points(), dtype=dtype, device=device)
+
+
+def skeletal_field(joints, grid=None, clip: float | None = None):
+    """(B,J,3) joints in the hand frame -> (B,J,D,D,D) squared distances (m^2).
+
+    Numpy in, numpy out; torch in, torch out (differentiable). ``clip`` (m^2) caps the values as
+    G-HOP's code does (None: no cap).
+    """
+    is_np = not isinstance(joints, torch.Tensor)
+    J = torch.as_tensor(np.asarray(joints) if is_np else joints)
+    if J.ndim == 2:
+        J = J[None]
+    if J.ndim != 3 or J.shape[-1] != 3:
+        raise ValueError(f"joints must have shape (B,J,3), got {tuple(J.shape)}")
+    P = grid_points(grid, dtype=J.dtype, device=J.device)
+    D = P.shape[0]
+    d = P.reshape(1, 1, -1, 3) - J[:, :, None, :]
+    H = (d * d).sum(-1).reshape(J.shape[0], J.shape[1], D, D, D)
+    if clip is not None:
+        H = H.clamp(max=clip)
+    return H.numpy() if is_np else H
+
+
+def field_joints(model, out, which: str = "keypoints20"):
+    """The joints a field is built from, in the hand frame, from a model output."""
+    from hoi_core.hand import frames
+    if which not in WHICH:
+        raise ValueError(f"which must be one of {WHICH}, got {which!r}")
+    j = out.joints if which != "joints15" else out.joints16[:, 1:]
+    if which == "keypoints20":
+        j = j[:, 1:]
+    if model.name != "builtin":  # MANO coordinates -> frame h
+        hTm = frames.inverse(frames.mTh(model))
+        j = frames.transform_points(hTm.to(j), j)
+    return j
+
+
+@dataclass
+class FieldFit:
+    hand_pose: torch.Tensor   # (B,45)
+    betas: torch.Tensor       # (B,10)
+    joints: torch.Tensor      # (B,21,3) in frame h
+    loss: torch.Tensor        # (B,) final data term
+    steps: int
+
+
+def fit_pose_to_field(field, grid=None, model=None, steps: int = 1000, lr: float = 1e-2,
+                      reg: float = 1e-5, which: str = "keypoints20", betas=None,
+                      fit_betas: bool = False, init=None, tol: float = 0.0) -> FieldFit:
+    """Recover hand_pose (B,45) from a skeletal field (B,J,D,D,D) by Adam (see module doc).
+
+    ``betas`` fixes the shape (default zeros) unless ``fit_betas``; ``init`` (B,45) starts the
+    search (default: flat hand). ``tol`` > 0 stops early once the largest per-sample loss changes
+    by less than ``tol`` (relative) over 50 steps.
+    """
+    from hoi_core.hand.model import HandModel
+    model = HandModel.builtin() if model is None else model
+    target = torch.as_tensor(np.asarray(field)) if not isinstance(field, torch.Tensor) else field
+    target = target.to(model.template.dtype)
+    if target.ndim != 5:
+        raise ValueError(f"field must have shape (B,J,D,D,D), got {tuple(target.shape)}")
+    B = target.shape[0]
+    g = _grid(grid)
+    if target.shape[2:] != g.shape:
+        raise ValueError(f"field grid {tuple(target.shape[2:])} does not match grid {g.shape}")
+    scale = 1.0 / g.side ** 4
+    dt = model.template.dtype
+    pose = torch.zeros(B, 45, dtype=dt) if init is None else torch.as_tensor(init, dtype=dt).clone()
+    pose.requires_grad_(True)
+    be = torch.zeros(B, 10, dtype=dt) if betas is None else torch.as_tensor(betas, dtype=dt).clone()
+    be.requires_grad_(fit_betas)
+    params = [pose] + ([be] if fit_betas else [])
+    opt = torch.optim.Adam(params, lr=lr)
+    hist = []
+    step = 0
+    for step in range(1, steps + 1):
+        opt.zero_grad()
+        out = model(hand_pose=pose, betas=be)
+        H = skeletal_field(field_joints(model, out, which), g)
+        if H.shape[1] != target.shape[1]:
+            raise ValueError(f"field has {target.shape[1]} channels, '{which}' gives {H.shape[1]}")
+        data = ((H - target) ** 2).mean(dim=(1, 2, 3, 4)) * scale
+        loss = data.sum() + reg * (pose ** 2).sum() + (reg * (be ** 2).sum() if fit_betas else 0)
+        loss.backward()
+        opt.step()
+        if tol > 0:
+            hist.append(float(data.max()))
+            if len(hist) > 50 and abs(hist[-51] - hist[-1]) <= tol * max(hist[-51], 1e-30):
+                break
+    with torch.no_grad():
+        out = model(hand_pose=pose, betas=be)
+        H = skeletal_field(field_joints(model, out, which), g)
+        data = ((H - target) ** 2).mean(dim=(1, 2, 3, 4)) * scale
+        j = field_joints(model, out, "keypoints21")
+    return FieldFit(pose.detach(), be.detach(), j, data, step)

@@ -1,0 +1,1 @@
+"""Inference: multi-view SVHO reconstruction (reconstruct.py)."""

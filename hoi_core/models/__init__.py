@@ -1,0 +1,1 @@
+"""Models, one per file: resnet.py, pvqvae.py, svho.py; configs.py holds their presets."""

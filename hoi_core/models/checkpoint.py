@@ -1,0 +1,101 @@
+"""Checkpoints: one ``.safetensors`` file whose metadata holds the JSON config (never pickle).
+
+Metadata key ``hoi`` is a JSON object::
+
+    {"format": "hoi-checkpoint", "version": 1, "kind": "pvqvae" | "svho",
+     "config": {...}, "info": {...}}
+
+``info`` carries free-form facts (training step, dataset, part, timings, empty-space code). An SVHO
+checkpoint also embeds its two autoencoders under tensor prefixes ``ae_hand.`` / ``ae_object.`` with
+their configs in ``info["ae_hand"]`` / ``info["ae_object"]``, so one file reconstructs end to end.
+
+Writes go to a temporary file in the same folder and are moved into place with ``os.replace``.
+"""
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from pathlib import Path
+
+from hoi_core.errors import InputError
+
+FORMAT = "hoi-checkpoint"
+VERSION = 1
+
+
+def atomic_save_tensors(tensors: dict, path, metadata: dict | None = None) -> None:
+    """Write a safetensors file atomically (temp file in the same folder, then ``os.replace``)."""
+    from safetensors.torch import save_file
+
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    os.close(fd)
+    try:
+        clean = {k: v.detach().contiguous().cpu() for k, v in tensors.items()}
+        save_file(clean, tmp, metadata=metadata)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def atomic_write_text(path, text: str) -> None:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    with os.fdopen(fd, "w") as f:
+        f.write(text)
+    os.replace(tmp, path)
+
+
+def save_checkpoint(path, kind: str, config: dict, tensors: dict, info: dict | None = None) -> None:
+    meta = {"format": FORMAT, "version": VERSION, "kind": kind, "config": config, "info": info or {}}
+    atomic_save_tensors(tensors, path, metadata={"hoi": json.dumps(meta)})
+
+
+def read_header(path) -> dict:
+    """The checkpoint's JSON metadata (no tensors loaded). Raises InputError naming the file."""
+    from safetensors import safe_open
+
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(f"checkpoint {path}: no such file")
+    try:
+        with safe_open(str(path), framework="pt") as f:
+            raw = (f.metadata() or {}).get("hoi")
+    except Exception as e:  # safetensors raises its own error types for corrupt headers
+        raise InputError(f"checkpoint {path}: not a readable safetensors file ({e})") from None
+    if raw is None:
+        raise InputError(f"checkpoint {path}: safetensors file without HOI metadata (not a hoi checkpoint)")
+    try:
+        meta = json.loads(raw)
+    except json.JSONDecodeError as e:
+        raise InputError(f"checkpoint {path}: metadata is not valid JSON ({e})") from None
+    if meta.get("format") != FORMAT:
+        raise InputError(f"checkpoint {path}: format {meta.get('format')!r}, expected {FORMAT!r}")
+    if meta.get("version") != VERSION:
+        raise InputError(f"checkpoint {path}: version {meta.get('version')!r}, expected {VERSION}")
+    return meta
+
+
+def load_checkpoint(path, kind: str | None = None) -> tuple[dict, dict]:
+    """(metadata, tensors). ``kind`` given: a checkpoint of another kind raises InputError."""
+    from safetensors.torch import load_file
+
+    meta = read_header(path)
+    if kind is not None and meta.get("kind") != kind:
+        raise InputError(
+            f"checkpoint {path}: is a {meta.get('kind')!r} checkpoint, expected {kind!r}")
+    try:
+        tensors = load_file(str(path))
+    except Exception as e:
+        raise InputError(f"checkpoint {path}: tensors unreadable ({e})") from None
+    return meta, tensors
+
+
+def split_prefix(tensors: dict, prefix: str) -> dict:
+    n = len(prefix)
+    return {k[n:]: v for k, v in tensors.items() if k.startswith(prefix)}

@@ -1,0 +1,142 @@
+"""Model configurations, kept apart from the model code (AutoSDF style).
+
+Two presets per model:
+
+- ``paper``: the SVHO paper's stated sizes (128³ TSDF, 8³ patches of 16³, K = 512, V = 128, ResNet-18
+  at full width). Values the paper leaves out (encoder widths, mixing depth, MLP width, β, image size)
+  follow AutoSDF / VQ-VAE defaults and are marked "not stated" in docs/svho.md.
+- ``cpu`` (the default): sized by measurement on 2 CPU cores (see docs/svho.md, "Choosing the CPU
+  configuration"): 64³ TSDF, 8³ patches of 8³, a lean encoder of non-overlapping stride-2 convolutions,
+  K = 512, V = 64, 4096 query points per sample; SVHO at 128² crops with a half-width ResNet-18.
+
+Configs are plain dataclasses that round-trip through JSON (stored inside every checkpoint).
+"""
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+
+from hoi_core.errors import InputError
+
+
+@dataclass
+class PVQVAEConfig:
+    res: int = 64                    # TSDF resolution (R³)
+    patch: int = 8                   # patch side in voxels; R / patch patches per axis
+    K: int = 512                     # codebook entries
+    V: int = 64                      # code length
+    enc_channels: tuple = (16, 32, 64)  # one stride-2 stage per entry (log2(patch) stages)
+    enc_kernel: int = 2              # 2 = non-overlapping stride-2 convs (lean); 4 = AutoSDF-like (pad 1)
+    mix_layers: int = 2              # 3×3×3 convs mixing codes across neighbouring patches
+    mlp_width: int = 128
+    mlp_layers: int = 5              # the paper's 5-layer MLP decoder D(e, p)
+    pos_freqs: int = 4               # Fourier features of p (0 = raw xyz only)
+    beta: float = 0.25               # commitment weight (VQ-VAE default; not stated in the paper)
+    trunc: float = 0.02              # TSDF truncation in metres (project default)
+    restart_interval: int = 25       # dead-code restart check every N batches, doubling after a restart
+    n_query: int = 4096              # query points per sample for the L1 loss
+    near_frac: float = 0.5           # fraction of query points drawn from |s| < trunc voxels
+    grid_center: tuple = (0.06, 0.0, -0.03)
+    grid_side: float = 0.32
+
+    @property
+    def n_patches(self) -> int:
+        return self.res // self.patch
+
+    def validate(self) -> "PVQVAEConfig":
+        if self.res % self.patch:
+            raise InputError(f"pvqvae config: res {self.res} is not a multiple of patch {self.patch}")
+        p = self.patch
+        stages = p.bit_length() - 1
+        if 2 ** stages != p:
+            raise InputError(f"pvqvae config: patch {p} must be a power of two")
+        if len(self.enc_channels) != stages:
+            raise InputError(
+                f"pvqvae config: enc_channels needs {stages} entries for patch {p}, got {len(self.enc_channels)}")
+        if self.enc_kernel not in (2, 4):
+            raise InputError("pvqvae config: enc_kernel must be 2 or 4")
+        if self.mlp_layers < 2:
+            raise InputError("pvqvae config: mlp_layers must be >= 2")
+        return self
+
+
+@dataclass
+class SVHOConfig:
+    image_size: int = 128            # square crop around the projected hand-frame grid
+    resnet_width: int = 32           # ResNet-18 base width (64 = torchvision layout, loads its weights)
+    feat_layers: tuple = (1, 2, 3)   # ResNet stages sampled for pixel-aligned features
+    feat_dim: int = 64               # per-point feature channels after the 1×1 reduction
+    points_per_patch: int = 2        # sub-points per patch axis (2 → a 16³ point grid pooled to 8³)
+    head_channels: int = 96
+    head_layers: int = 3             # 3×3×3 convs at the latent resolution
+    n_cells: int = 8                 # latent cube side (AE res / patch)
+    K_hand: int = 512
+    K_object: int = 512
+    empty_weight: float = 0.25       # CE weight of the empty-space index (index 0 after canonicalisation)
+    other_weight: float = 0.75       # CE weight of each other index
+    mask_weight: float = 0.5         # weight of the auxiliary hand-object mask loss
+    grid_center: tuple = (0.06, 0.0, -0.03)
+    grid_side: float = 0.32
+
+    def validate(self) -> "SVHOConfig":
+        if self.image_size % 32:
+            raise InputError(f"svho config: image_size {self.image_size} must be a multiple of 32")
+        if not set(self.feat_layers) <= {1, 2, 3, 4} or not self.feat_layers:
+            raise InputError("svho config: feat_layers must be a non-empty subset of 1..4")
+        return self
+
+
+PVQVAE_PRESETS = {
+    "cpu": PVQVAEConfig(),
+    "paper": PVQVAEConfig(res=128, patch=16, K=512, V=128, enc_channels=(32, 64, 128, 128),
+                          enc_kernel=4, mix_layers=2, mlp_width=128, n_query=16384),
+    # For tests and smoke runs only.
+    "tiny": PVQVAEConfig(res=32, patch=4, K=32, V=16, enc_channels=(16, 32), mix_layers=1,
+                         mlp_width=64, n_query=2048),
+}
+
+SVHO_PRESETS = {
+    "cpu": SVHOConfig(),
+    "paper": SVHOConfig(image_size=224, resnet_width=64, feat_dim=128, head_channels=256),
+    "tiny": SVHOConfig(image_size=64, resnet_width=16, feat_dim=32, head_channels=32, head_layers=1),
+}
+
+
+def _to_tuple(d: dict, cls) -> dict:
+    out = {}
+    names = {f.name: f for f in dataclasses.fields(cls)}
+    for k, v in d.items():
+        if k not in names:
+            raise InputError(f"{cls.__name__}: unknown config key {k!r}")
+        out[k] = tuple(v) if isinstance(v, list) else v
+    return out
+
+
+def pvqvae_config(preset_or_dict="cpu", **overrides) -> PVQVAEConfig:
+    """A PVQVAEConfig from a preset name or a dict (e.g. a checkpoint's JSON), plus overrides."""
+    if isinstance(preset_or_dict, str):
+        if preset_or_dict not in PVQVAE_PRESETS:
+            raise InputError(f"unknown P-VQ-VAE preset {preset_or_dict!r} (choose {sorted(PVQVAE_PRESETS)})")
+        cfg = dataclasses.replace(PVQVAE_PRESETS[preset_or_dict])
+    else:
+        cfg = PVQVAEConfig(**_to_tuple(dict(preset_or_dict), PVQVAEConfig))
+    if overrides:
+        cfg = dataclasses.replace(cfg, **_to_tuple(overrides, PVQVAEConfig))
+    return cfg.validate()
+
+
+def svho_config(preset_or_dict="cpu", **overrides) -> SVHOConfig:
+    if isinstance(preset_or_dict, str):
+        if preset_or_dict not in SVHO_PRESETS:
+            raise InputError(f"unknown SVHO preset {preset_or_dict!r} (choose {sorted(SVHO_PRESETS)})")
+        cfg = dataclasses.replace(SVHO_PRESETS[preset_or_dict])
+    else:
+        cfg = SVHOConfig(**_to_tuple(dict(preset_or_dict), SVHOConfig))
+    if overrides:
+        cfg = dataclasses.replace(cfg, **_to_tuple(overrides, SVHOConfig))
+    return cfg.validate()
+
+
+def to_dict(cfg) -> dict:
+    d = dataclasses.asdict(cfg)
+    return {k: list(v) if isinstance(v, tuple) else v for k, v in d.items()}

@@ -1,0 +1,767 @@
+"""The Result format: what a model (or a dataset frame's ground truth) hands to the Blender add-on.
+
+Standard library + numpy only, and only relative imports inside ``hoi_core``: the Blender
+extension vendors this module and imports it without the rest of the toolkit.
+
+A result is a folder (full reference: docs/result-format.md)::
+
+    RESULT_DIR/
+      result.json                 {"format": "hoi-result", "version": 1, ...}
+      meshes/hand_h.npz           hand mesh in the hand frame h        (optional part)
+      meshes/hand_w.npz           the same mesh in the world frame     (= wTh @ hand_h)
+      meshes/object_h.npz         object mesh in the hand frame        (optional part)
+      meshes/object_w.npz         the same mesh in the world frame
+      views/00.png ...            the input image of each view (optional)
+      per_view/00/hand_h.npz ...  per-view reconstructions, hand frame (optional)
+
+Mesh files are ``.npz`` with ``vertices`` (N,3) float32 metres, ``faces`` (F,3) int32 and an
+optional ``colors`` (N,3) or (N,4) uint8 (sRGB vertex colours).
+
+``result.json``::
+
+    format "hoi-result", version 1, id str
+    source   {kind "ground-truth"|"reconstruction"|"synthesis"|str, ...free-form strings/numbers}
+    wTh      4x4 rigid (hand frame -> world)
+    hand     null | {side "right"|"left", mesh_h, mesh_w (paths relative to the folder),
+                     params null | {model "builtin"|"mano", global_orient[3], hand_pose[45],
+                                    betas[10], transl[3]},
+                     joints_w null | [21][3] (world, manopth keypoint order),
+                     material null | {base_color[3], roughness, metallic}}
+    object   null | {category str|null, id str|null, mesh_h, mesh_w, wTo null | 4x4, material}
+    views    [{name, width, height, K 3x3, cTw 4x4 (OpenCV), image null | relative path}]
+    per_view [{view (a name in views), hand null | path, object null | path}]  (hand frame)
+    timings  {name: seconds}, versions {name: str}
+
+API: :class:`Result` (meshes held in the hand frame; :meth:`Result.mesh_w` gives world ones),
+:func:`write_result` (validates, writes to a temporary folder beside the target, then renames it
+into place), :func:`read_result` (validates everything, including that every ``*_w`` mesh equals
+``wTh`` applied to its ``*_h`` mesh), :func:`from_frame` (a rendered dataset frame's ground truth
+as a Result), :func:`read_ply` (the small PLY reader ``from_frame`` uses).
+"""
+from __future__ import annotations
+
+import json
+import math
+import os
+import shutil
+import struct
+import tempfile
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from . import __version__
+from .errors import InputError
+
+FORMAT = "hoi-result"
+VERSION = 1
+#: tolerance (metres) between a stored world mesh and wTh applied to its hand-frame mesh
+WORLD_TOL = 1e-4
+N_KEYPOINTS = 21
+SIDES = ("right", "left")
+HAND_MODELS = ("builtin", "mano")
+PARAM_SIZES = {"global_orient": 3, "hand_pose": 45, "betas": 10, "transl": 3}
+IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".exr", ".tif", ".tiff", ".webp", ".bmp")
+
+
+class ResultError(InputError):
+    """A result folder or a Result object is malformed; the message names the file and field."""
+
+
+# ----------------------------------------------------------------------------------------------
+# data classes
+
+
+@dataclass
+class Mesh:
+    """A triangle mesh: vertices (N,3) float32 metres, faces (F,3) int32, colors (N,3|4) uint8."""
+
+    vertices: np.ndarray
+    faces: np.ndarray
+    colors: np.ndarray | None = None
+
+    def __post_init__(self):
+        self.vertices = np.asarray(self.vertices, dtype=np.float32)
+        self.faces = np.asarray(self.faces, dtype=np.int32)
+        if self.colors is not None:
+            c = np.asarray(self.colors)
+            if c.dtype.kind == "f":
+                c = np.clip(np.rint(c * 255.0), 0, 255)
+            self.colors = c.astype(np.uint8)
+
+    def transformed(self, T) -> "Mesh":
+        """This mesh with ``T`` (4x4) applied to its vertices (faces and colours shared)."""
+        T = np.asarray(T, dtype=np.float64)
+        v = self.vertices.astype(np.float64) @ T[:3, :3].T + T[:3, 3]
+        return Mesh(v.astype(np.float32), self.faces, self.colors)
+
+
+@dataclass
+class View:
+    """One camera: OpenCV intrinsics ``K`` (pixels) and extrinsics ``cTw``; optional image file."""
+
+    name: str
+    width: int
+    height: int
+    K: np.ndarray
+    cTw: np.ndarray
+    image: Path | None = None
+
+    def __post_init__(self):
+        self.K = np.asarray(self.K, dtype=np.float64)
+        self.cTw = np.asarray(self.cTw, dtype=np.float64)
+        self.image = Path(self.image) if self.image is not None else None
+
+    def project(self, points_w) -> np.ndarray:
+        """(N,3) world points -> (N,2) pixel coordinates (continuous; pixel centres at +0.5)."""
+        p = np.asarray(points_w, dtype=np.float64)
+        pc = p @ self.cTw[:3, :3].T + self.cTw[:3, 3]
+        uvw = pc @ self.K.T
+        return uvw[:, :2] / uvw[:, 2:3]
+
+
+@dataclass
+class PerView:
+    """A reconstruction from a single view (hand-frame meshes)."""
+
+    view: str
+    hand: Mesh | None = None
+    object: Mesh | None = None
+
+
+@dataclass
+class Result:
+    """A hand-object result. Meshes are in the hand frame ``h``; ``wTh`` places them in the world."""
+
+    wTh: np.ndarray
+    hand: Mesh | None = None
+    object: Mesh | None = None
+    id: str = "result"
+    side: str = "right"
+    hand_params: dict | None = None
+    joints_w: np.ndarray | None = None
+    hand_material: dict | None = None
+    object_material: dict | None = None
+    object_category: str | None = None
+    object_id: str | None = None
+    wTo: np.ndarray | None = None
+    views: list[View] = field(default_factory=list)
+    per_view: list[PerView] = field(default_factory=list)
+    source: dict = field(default_factory=lambda: {"kind": "reconstruction"})
+    timings: dict = field(default_factory=dict)
+    versions: dict = field(default_factory=dict)
+    path: Path | None = None  # the folder it was read from (set by read_result)
+
+    def __post_init__(self):
+        self.wTh = np.asarray(self.wTh, dtype=np.float64)
+        if self.joints_w is not None:
+            self.joints_w = np.asarray(self.joints_w, dtype=np.float64)
+        if self.wTo is not None:
+            self.wTo = np.asarray(self.wTo, dtype=np.float64)
+
+    def mesh_w(self, part: str) -> Mesh | None:
+        """The ``"hand"`` or ``"object"`` mesh in the world frame (None when the part is absent)."""
+        m = getattr(self, part)
+        return None if m is None else m.transformed(self.wTh)
+
+    def view(self, name: str) -> View:
+        for v in self.views:
+            if v.name == name:
+                return v
+        raise KeyError(name)
+
+
+# ----------------------------------------------------------------------------------------------
+# validation helpers (messages name the field: "views[2].K")
+
+
+def _err(where: str, msg: str) -> ResultError:
+    return ResultError(f"{where}: {msg}")
+
+
+def _finite_array(x, shape, where: str) -> np.ndarray:
+    try:
+        a = np.asarray(x, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise _err(where, f"expected numbers of shape {shape}") from None
+    if a.shape != tuple(shape):
+        raise _err(where, f"expected shape {tuple(shape)}, got {a.shape}")
+    if not np.all(np.isfinite(a)):
+        raise _err(where, "contains NaN or infinity")
+    return a
+
+
+def _rigid(x, where: str) -> np.ndarray:
+    T = _finite_array(x, (4, 4), where)
+    R = T[:3, :3]
+    if not np.allclose(T[3], [0, 0, 0, 1], atol=1e-6):
+        raise _err(where, "last row must be [0, 0, 0, 1]")
+    if not np.allclose(R @ R.T, np.eye(3), atol=1e-4) or np.linalg.det(R) < 0:
+        raise _err(where, "rotation part is not a proper rotation (orthonormal, det +1)")
+    return T
+
+
+def _intrinsics(x, where: str) -> np.ndarray:
+    K = _finite_array(x, (3, 3), where)
+    if K[0, 0] <= 0 or K[1, 1] <= 0:
+        raise _err(where, "focal lengths fx, fy must be positive")
+    if not np.allclose(K[2], [0, 0, 1]) or K[1, 0] != 0 or K[0, 1] != 0:
+        raise _err(where, "expected [[fx,0,cx],[0,fy,cy],[0,0,1]] (no skew)")
+    return K
+
+
+def _check_mesh(m, where: str) -> Mesh:
+    if not isinstance(m, Mesh):
+        raise _err(where, f"expected a Mesh, got {type(m).__name__}")
+    v, f = m.vertices, m.faces
+    if v.ndim != 2 or v.shape[1] != 3 or len(v) == 0:
+        raise _err(where, f"vertices must be (N,3) with N > 0, got {v.shape}")
+    if not np.all(np.isfinite(v)):
+        raise _err(where, "vertices contain NaN or infinity")
+    if f.ndim != 2 or f.shape[1] != 3:
+        raise _err(where, f"faces must be (F,3), got {f.shape}")
+    if len(f) and (f.min() < 0 or f.max() >= len(v)):
+        raise _err(where, f"face indices out of range [0, {len(v)})")
+    if m.colors is not None:
+        c = m.colors
+        if c.ndim != 2 or c.shape[0] != len(v) or c.shape[1] not in (3, 4):
+            raise _err(where, f"colors must be (N,3) or (N,4) with N = {len(v)}, got {c.shape}")
+    return m
+
+
+def _check_params(p, where: str) -> dict:
+    if not isinstance(p, dict):
+        raise _err(where, "expected an object")
+    model = p.get("model", "builtin")
+    if model not in HAND_MODELS:
+        raise _err(f"{where}.model", f"expected one of {HAND_MODELS}, got {model!r}")
+    out = {"model": model}
+    for k, n in PARAM_SIZES.items():
+        if k not in p:
+            raise _err(f"{where}.{k}", "missing")
+        out[k] = _finite_array(p[k], (n,), f"{where}.{k}").tolist()
+    return out
+
+
+def _check_material(m, where: str) -> dict | None:
+    if m is None:
+        return None
+    if not isinstance(m, dict):
+        raise _err(where, "expected an object or null")
+    out = {}
+    if "base_color" in m:
+        c = _finite_array(m["base_color"], (3,), f"{where}.base_color")
+        out["base_color"] = [float(x) for x in np.clip(c, 0.0, 1.0)]
+    for k in ("roughness", "metallic"):
+        if k in m:
+            out[k] = float(_finite_array(m[k], (), f"{where}.{k}"))
+    return out
+
+
+def _check_plain(d, where: str) -> dict:
+    if d is None:
+        return {}
+    if not isinstance(d, dict):
+        raise _err(where, "expected an object")
+    try:
+        json.dumps(d, allow_nan=False)
+    except (TypeError, ValueError) as e:
+        raise _err(where, f"not plain JSON ({e})") from None
+    return dict(d)
+
+
+def validate(result: Result) -> Result:
+    """Check a :class:`Result` in memory; raises :class:`ResultError` naming the field."""
+    if not isinstance(result, Result):
+        raise ResultError(f"expected a Result, got {type(result).__name__}")
+    if not isinstance(result.id, str) or not result.id:
+        raise _err("id", "must be a non-empty string")
+    _rigid(result.wTh, "wTh")
+    if result.hand is None and result.object is None:
+        raise _err("hand/object", "a result needs at least one of the hand and the object")
+    if result.hand is not None:
+        _check_mesh(result.hand, "hand.mesh")
+    if result.object is not None:
+        _check_mesh(result.object, "object.mesh")
+    if result.side not in SIDES:
+        raise _err("hand.side", f"expected one of {SIDES}, got {result.side!r}")
+    if result.hand_params is not None:
+        result.hand_params = _check_params(result.hand_params, "hand.params")
+    if result.joints_w is not None:
+        _finite_array(result.joints_w, (N_KEYPOINTS, 3), "hand.joints_w")
+    if result.wTo is not None:
+        _rigid(result.wTo, "object.wTo")
+    result.hand_material = _check_material(result.hand_material, "hand.material")
+    result.object_material = _check_material(result.object_material, "object.material")
+    names = set()
+    for i, v in enumerate(result.views):
+        w = f"views[{i}]"
+        if not isinstance(v, View):
+            raise _err(w, f"expected a View, got {type(v).__name__}")
+        if not isinstance(v.name, str) or not v.name or "/" in v.name or "\\" in v.name:
+            raise _err(f"{w}.name", "must be a non-empty string without slashes")
+        if v.name in names:
+            raise _err(f"{w}.name", f"duplicate view name {v.name!r}")
+        names.add(v.name)
+        for k in ("width", "height"):
+            val = getattr(v, k)
+            if isinstance(val, bool) or not isinstance(val, (int, np.integer)) or val <= 0:
+                raise _err(f"{w}.{k}", f"must be a positive integer, got {val!r}")
+        _intrinsics(v.K, f"{w}.K")
+        _rigid(v.cTw, f"{w}.cTw")
+        if v.image is not None:
+            if v.image.suffix.lower() not in IMAGE_SUFFIXES:
+                raise _err(f"{w}.image", f"unsupported image type {v.image.suffix!r}")
+    for i, pv in enumerate(result.per_view):
+        w = f"per_view[{i}]"
+        if pv.view not in names:
+            raise _err(f"{w}.view", f"{pv.view!r} is not one of the views {sorted(names)}")
+        if pv.hand is None and pv.object is None:
+            raise _err(w, "needs a hand or an object mesh")
+        if pv.hand is not None:
+            _check_mesh(pv.hand, f"{w}.hand")
+        if pv.object is not None:
+            _check_mesh(pv.object, f"{w}.object")
+    result.source = _check_plain(result.source, "source")
+    result.timings = _check_plain(result.timings, "timings")
+    result.versions = _check_plain(result.versions, "versions")
+    return result
+
+
+# ----------------------------------------------------------------------------------------------
+# mesh files
+
+
+def _save_npz(path: Path, m: Mesh) -> None:
+    arrays = {"vertices": m.vertices.astype(np.float32), "faces": m.faces.astype(np.int32)}
+    if m.colors is not None:
+        arrays["colors"] = m.colors.astype(np.uint8)
+    with open(path, "wb") as fh:
+        np.savez_compressed(fh, **arrays)
+
+
+def load_mesh_npz(path, where: str | None = None) -> Mesh:
+    """Read a mesh ``.npz`` (vertices, faces, optional colors); errors name the file."""
+    path = Path(path)
+    where = where or str(path)
+    if not path.is_file():
+        raise _err(where, f"mesh file {path} does not exist")
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            if "vertices" not in z or "faces" not in z:
+                raise _err(where, f"{path.name} needs arrays 'vertices' and 'faces' (has {sorted(z.files)})")
+            m = Mesh(z["vertices"], z["faces"], z["colors"] if "colors" in z else None)
+    except ResultError:
+        raise
+    except Exception as e:  # zipfile.BadZipFile, ValueError (pickled arrays), OSError
+        raise _err(where, f"cannot read mesh file {path}: {e}") from None
+    return _check_mesh(m, where)
+
+
+# ----------------------------------------------------------------------------------------------
+# write
+
+
+def _plain_matrix(a) -> list:
+    return [[float(x) for x in row] for row in np.asarray(a, dtype=np.float64)]
+
+
+def _atomic_dir(out_dir: Path, overwrite: bool):
+    """A temporary folder beside ``out_dir`` and a function that moves it into place."""
+    out_dir = Path(out_dir)
+    parent = out_dir.parent
+    parent.mkdir(parents=True, exist_ok=True)
+    if out_dir.exists():
+        if not out_dir.is_dir():
+            raise InputError(f"--out {out_dir}: exists and is not a folder")
+        if any(out_dir.iterdir()) and not overwrite:
+            raise InputError(f"--out {out_dir}: folder exists and is not empty (pass overwrite)")
+    tmp = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.tmp-", dir=parent))
+
+    def commit():
+        old = None
+        if out_dir.exists():
+            old = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.old-", dir=parent))
+            os.rmdir(old)
+            os.replace(out_dir, old)
+        os.replace(tmp, out_dir)
+        if old is not None:
+            shutil.rmtree(old, ignore_errors=True)
+
+    return tmp, commit
+
+
+def write_result(result: Result, out_dir, overwrite: bool = False) -> Path:
+    """Validate ``result`` and write it as a result folder at ``out_dir`` (atomically).
+
+    ``out_dir`` may be missing or an empty folder; a non-empty one is replaced only when
+    ``overwrite`` is true. View images are copied into ``views/<name><suffix>``.
+    Returns the folder's path.
+    """
+    validate(result)
+    for i, v in enumerate(result.views):
+        if v.image is not None and not v.image.is_file():
+            raise _err(f"views[{i}].image", f"image file {v.image} does not exist")
+    out_dir = Path(out_dir)
+    tmp, commit = _atomic_dir(out_dir, overwrite)
+    try:
+        (tmp / "meshes").mkdir()
+        doc = {
+            "format": FORMAT,
+            "version": VERSION,
+            "id": result.id,
+            "source": result.source,
+            "wTh": _plain_matrix(result.wTh),
+            "hand": None,
+            "object": None,
+            "views": [],
+            "per_view": [],
+            "timings": result.timings,
+            "versions": {"hoi_toolkit": __version__, **result.versions},
+        }
+        for part in ("hand", "object"):
+            m = getattr(result, part)
+            if m is None:
+                continue
+            _save_npz(tmp / "meshes" / f"{part}_h.npz", m)
+            _save_npz(tmp / "meshes" / f"{part}_w.npz", result.mesh_w(part))
+            entry = {"mesh_h": f"meshes/{part}_h.npz", "mesh_w": f"meshes/{part}_w.npz"}
+            if part == "hand":
+                entry.update(
+                    side=result.side,
+                    params=result.hand_params,
+                    joints_w=None if result.joints_w is None else _plain_matrix(result.joints_w),
+                    material=result.hand_material,
+                )
+            else:
+                entry.update(
+                    category=result.object_category,
+                    id=result.object_id,
+                    wTo=None if result.wTo is None else _plain_matrix(result.wTo),
+                    material=result.object_material,
+                )
+            doc[part] = entry
+        if result.views:
+            (tmp / "views").mkdir()
+        for v in result.views:
+            image = None
+            if v.image is not None:
+                image = f"views/{v.name}{v.image.suffix.lower()}"
+                shutil.copyfile(v.image, tmp / image)
+            doc["views"].append({
+                "name": v.name, "width": int(v.width), "height": int(v.height),
+                "K": _plain_matrix(v.K), "cTw": _plain_matrix(v.cTw), "image": image,
+            })
+        for pv in result.per_view:
+            entry = {"view": pv.view, "hand": None, "object": None}
+            d = tmp / "per_view" / pv.view
+            d.mkdir(parents=True, exist_ok=True)
+            for part in ("hand", "object"):
+                m = getattr(pv, part)
+                if m is not None:
+                    _save_npz(d / f"{part}_h.npz", m)
+                    entry[part] = f"per_view/{pv.view}/{part}_h.npz"
+            doc["per_view"].append(entry)
+        with open(tmp / "result.json", "w", encoding="utf-8") as fh:
+            json.dump(doc, fh, indent=1, allow_nan=False)
+            fh.write("\n")
+        commit()
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    return out_dir
+
+
+# ----------------------------------------------------------------------------------------------
+# read
+
+
+def _resolve(folder: Path, rel, where: str) -> Path:
+    if not isinstance(rel, str) or not rel:
+        raise _err(where, "expected a relative path string")
+    p = Path(rel)
+    if p.is_absolute() or ".." in p.parts:
+        raise _err(where, f"path {rel!r} must stay inside the result folder")
+    return folder / p
+
+
+def _get(d: dict, key: str, where: str):
+    if key not in d:
+        raise _err(f"{where}.{key}" if where else key, "missing")
+    return d[key]
+
+
+def read_result(path) -> Result:
+    """Read and validate a result folder (or its ``result.json``); raises :class:`ResultError`."""
+    path = Path(path)
+    jpath = path if path.suffix.lower() == ".json" else path / "result.json"
+    folder = jpath.parent
+    if not jpath.is_file():
+        raise ResultError(f"{jpath}: no result.json here (is {path} a result folder?)")
+    try:
+        doc = json.loads(jpath.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
+        raise ResultError(f"{jpath}: not valid JSON ({e})") from None
+    try:
+        return _from_doc(doc, folder)
+    except ResultError as e:
+        raise ResultError(f"{jpath}: {e}") from None
+
+
+def _from_doc(doc, folder: Path) -> Result:
+    if not isinstance(doc, dict):
+        raise ResultError("top level must be a JSON object")
+    if doc.get("format") != FORMAT:
+        raise _err("format", f"expected {FORMAT!r}, got {doc.get('format')!r}")
+    if doc.get("version") != VERSION:
+        raise _err("version", f"unsupported version {doc.get('version')!r} (this reader knows {VERSION})")
+    wTh = _rigid(_get(doc, "wTh", ""), "wTh")
+    kw: dict = {"wTh": wTh, "id": _get(doc, "id", ""), "path": folder}
+    for part in ("hand", "object"):
+        d = doc.get(part)
+        if d is None:
+            continue
+        if not isinstance(d, dict):
+            raise _err(part, "expected an object or null")
+        mh = load_mesh_npz(_resolve(folder, _get(d, "mesh_h", part), f"{part}.mesh_h"), f"{part}.mesh_h")
+        mw = load_mesh_npz(_resolve(folder, _get(d, "mesh_w", part), f"{part}.mesh_w"), f"{part}.mesh_w")
+        if mw.vertices.shape != mh.vertices.shape or not np.array_equal(mw.faces, mh.faces):
+            raise _err(f"{part}.mesh_w", "does not have the same vertices/faces as mesh_h")
+        dev = float(np.abs(mh.transformed(wTh).vertices - mw.vertices).max())
+        if dev > WORLD_TOL:
+            raise _err(f"{part}.mesh_w", f"differs from wTh @ mesh_h by {dev * 1000:.3f} mm")
+        kw[part] = mh
+        if part == "hand":
+            kw["side"] = d.get("side", "right")
+            kw["hand_params"] = d.get("params")
+            kw["joints_w"] = d.get("joints_w")
+            kw["hand_material"] = d.get("material")
+        else:
+            kw["object_category"] = d.get("category")
+            kw["object_id"] = d.get("id")
+            kw["wTo"] = d.get("wTo")
+            kw["object_material"] = d.get("material")
+    if kw.get("joints_w") is not None:
+        kw["joints_w"] = _finite_array(kw["joints_w"], (N_KEYPOINTS, 3), "hand.joints_w")
+    if kw.get("wTo") is not None:
+        kw["wTo"] = _rigid(kw["wTo"], "object.wTo")
+    views = doc.get("views", [])
+    if not isinstance(views, list):
+        raise _err("views", "expected a list")
+    kw["views"] = []
+    for i, v in enumerate(views):
+        w = f"views[{i}]"
+        if not isinstance(v, dict):
+            raise _err(w, "expected an object")
+        image = v.get("image")
+        if image is not None:
+            image = _resolve(folder, image, f"{w}.image")
+            if not image.is_file():
+                raise _err(f"{w}.image", f"image file {image} does not exist")
+        kw["views"].append(View(
+            name=_get(v, "name", w), width=_get(v, "width", w), height=_get(v, "height", w),
+            K=_finite_array(_get(v, "K", w), (3, 3), f"{w}.K"),
+            cTw=_finite_array(_get(v, "cTw", w), (4, 4), f"{w}.cTw"), image=image,
+        ))
+    per_view = doc.get("per_view", [])
+    if not isinstance(per_view, list):
+        raise _err("per_view", "expected a list")
+    kw["per_view"] = []
+    for i, pv in enumerate(per_view):
+        w = f"per_view[{i}]"
+        if not isinstance(pv, dict):
+            raise _err(w, "expected an object")
+        meshes = {}
+        for part in ("hand", "object"):
+            rel = pv.get(part)
+            meshes[part] = None if rel is None else load_mesh_npz(_resolve(folder, rel, f"{w}.{part}"), f"{w}.{part}")
+        kw["per_view"].append(PerView(view=_get(pv, "view", w), **meshes))
+    for k in ("source", "timings", "versions"):
+        kw[k] = doc.get(k) or {}
+    return validate(Result(**kw))
+
+
+# ----------------------------------------------------------------------------------------------
+# PLY (the dataset's meshes/*.ply) and a frame's ground truth as a Result
+
+_PLY_TYPES = {
+    "char": "i1", "int8": "i1", "uchar": "u1", "uint8": "u1", "short": "i2", "int16": "i2",
+    "ushort": "u2", "uint16": "u2", "int": "i4", "int32": "i4", "uint": "u4", "uint32": "u4",
+    "float": "f4", "float32": "f4", "double": "f8", "float64": "f8",
+}
+
+
+def read_ply(path) -> Mesh:
+    """Read a triangle mesh from an ASCII or binary PLY (vertex x/y/z, optional red/green/blue
+    [/alpha] uchar colours, faces as a ``vertex_indices``/``vertex_index`` list)."""
+    path = Path(path)
+    try:
+        data = path.read_bytes()
+    except OSError as e:
+        raise ResultError(f"{path}: cannot read ({e})") from None
+    end = data.find(b"end_header")
+    if not data.startswith(b"ply") or end < 0:
+        raise ResultError(f"{path}: not a PLY file")
+    nl = data.find(b"\n", end)
+    header = data[:end].decode("ascii", "replace").splitlines()
+    body = data[nl + 1:]
+    fmt, elements = None, []
+    for line in header:
+        tok = line.split()
+        if not tok:
+            continue
+        if tok[0] == "format":
+            fmt = tok[1]
+        elif tok[0] == "element":
+            elements.append({"name": tok[1], "count": int(tok[2]), "props": []})
+        elif tok[0] == "property" and elements:
+            if tok[1] == "list":
+                elements[-1]["props"].append((tok[4], "list", _PLY_TYPES[tok[2]], _PLY_TYPES[tok[3]]))
+            else:
+                elements[-1]["props"].append((tok[2], _PLY_TYPES[tok[1]], None, None))
+    if fmt not in ("ascii", "binary_little_endian", "binary_big_endian"):
+        raise ResultError(f"{path}: unsupported PLY format {fmt!r}")
+    endian = ">" if fmt == "binary_big_endian" else "<"
+    verts = faces = colors = None
+    try:
+        if fmt == "ascii":
+            tokens = body.split()
+            pos = 0
+            for el in elements:
+                rows = []
+                for _ in range(el["count"]):
+                    row = {}
+                    for name, kind, ct, it in el["props"]:
+                        if kind == "list":
+                            n = int(tokens[pos]); pos += 1
+                            row[name] = [int(t) for t in tokens[pos:pos + n]]; pos += n
+                        else:
+                            row[name] = float(tokens[pos]); pos += 1
+                    rows.append(row)
+                el["rows"] = rows
+        else:
+            pos = 0
+            for el in elements:
+                if all(kind != "list" for _, kind, _, _ in el["props"]):
+                    dt = np.dtype([(name, endian + kind) for name, kind, _, _ in el["props"]])
+                    arr = np.frombuffer(body, dtype=dt, count=el["count"], offset=pos)
+                    pos += dt.itemsize * el["count"]
+                    el["array"] = arr
+                    continue
+                rows = []
+                for _ in range(el["count"]):
+                    row = {}
+                    for name, kind, ct, it in el["props"]:
+                        if kind == "list":
+                            cdt, idt = np.dtype(endian + ct), np.dtype(endian + it)
+                            n = int(np.frombuffer(body, cdt, 1, pos)[0]); pos += cdt.itemsize
+                            row[name] = np.frombuffer(body, idt, n, pos).tolist(); pos += idt.itemsize * n
+                        else:
+                            d = np.dtype(endian + kind)
+                            row[name] = float(np.frombuffer(body, d, 1, pos)[0]); pos += d.itemsize
+                    rows.append(row)
+                el["rows"] = rows
+        for el in elements:
+            names = [p[0] for p in el["props"]]
+            if el["name"] == "vertex":
+                if "array" in el:
+                    a = el["array"]
+                    col = lambda n: a[n].astype(np.float64)
+                else:
+                    col = lambda n: np.array([r[n] for r in el["rows"]], dtype=np.float64)
+                verts = np.stack([col("x"), col("y"), col("z")], axis=1) if el["count"] else np.zeros((0, 3))
+                cn = [c for c in ("red", "green", "blue", "alpha") if c in names]
+                if len(cn) >= 3 and el["count"]:
+                    colors = np.stack([col(c) for c in cn], axis=1)
+            elif el["name"] == "face":
+                key = "vertex_indices" if "vertex_indices" in names else "vertex_index"
+                polys = [r[key] for r in el.get("rows", [])] if "rows" in el else []
+                tris = []
+                for p in polys:
+                    for k in range(1, len(p) - 1):  # fan-triangulate polygons
+                        tris.append((p[0], p[k], p[k + 1]))
+                faces = np.array(tris, dtype=np.int64).reshape(-1, 3)
+    except (KeyError, IndexError, ValueError) as e:
+        raise ResultError(f"{path}: malformed PLY ({e})") from None
+    if verts is None:
+        raise ResultError(f"{path}: PLY has no vertex element")
+    if faces is None:
+        faces = np.zeros((0, 3), dtype=np.int64)
+    vprops = {p[0]: p[1] for e in elements if e["name"] == "vertex" for p in e["props"]}
+    if colors is not None and vprops.get("red") in ("f4", "f8"):
+        colors = colors * 255.0  # float colours in [0, 1]
+    m = Mesh(verts, faces, None if colors is None else np.clip(np.rint(colors), 0, 255).astype(np.uint8))
+    return _check_mesh(m, str(path))
+
+
+def _read_json(path: Path, what: str):
+    if not path.is_file():
+        raise InputError(f"{path}: missing ({what})")
+    try:
+        return json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
+        raise InputError(f"{path}: not valid JSON ({e})") from None
+
+
+def from_frame(frame_dir) -> Result:
+    """The ground truth of a rendered dataset frame (``DIR/frames/000000``) as a :class:`Result`.
+
+    Reads ``scene.json`` (the SceneSpec: hand parameters, ``wTh``, ``joints_h``, materials,
+    ``wTo``), ``meshes/hand.ply`` and ``meshes/object.ply`` (world frame) and every
+    ``views/NN/camera.json`` with its ``rgb.png``. Raises :class:`InputError` naming the file.
+    """
+    t0 = time.perf_counter()
+    frame = Path(frame_dir)
+    if not frame.is_dir():
+        raise InputError(f"FRAME_DIR {frame}: not a folder")
+    scene = _read_json(frame / "scene.json", "the frame's SceneSpec")
+    if not isinstance(scene, dict) or not isinstance(scene.get("hand"), dict):
+        raise InputError(f"{frame / 'scene.json'}: no 'hand' entry (not a SceneSpec)")
+    hand = scene["hand"]
+    try:
+        wTh = _rigid(hand.get("wTh"), "hand.wTh")
+        joints_h = _finite_array(hand.get("joints_h"), (N_KEYPOINTS, 3), "hand.joints_h")
+    except ResultError as e:
+        raise InputError(f"{frame / 'scene.json'}: {e}") from None
+    hTw = np.linalg.inv(wTh)
+    meshes = {}
+    for part in ("hand", "object"):
+        p = frame / "meshes" / f"{part}.ply"
+        if not p.is_file():
+            raise InputError(f"{p}: missing (the frame's {part} mesh, world frame)")
+        meshes[part] = read_ply(p).transformed(hTw)
+    params = None
+    if all(k in hand for k in PARAM_SIZES):
+        params = {"model": hand.get("model", "builtin"), **{k: hand[k] for k in PARAM_SIZES}}
+    obj = scene.get("object") or {}
+    views = []
+    vdir = frame / "views"
+    for d in sorted(vdir.iterdir()) if vdir.is_dir() else []:
+        if not d.is_dir():
+            continue
+        cam = _read_json(d / "camera.json", "the view's camera")
+        try:
+            K = _intrinsics(cam.get("K"), "K")
+            cTw = _rigid(cam.get("cTw"), "cTw")
+        except ResultError as e:
+            raise InputError(f"{d / 'camera.json'}: {e}") from None
+        image = d / "rgb.png"
+        views.append(View(d.name, int(cam["width"]), int(cam["height"]), K, cTw,
+                          image if image.is_file() else None))
+    if not views:
+        raise InputError(f"{vdir}: no views (expected views/00/camera.json, ...)")
+    wTo = obj.get("wTo")
+    return validate(Result(
+        wTh=wTh, hand=meshes["hand"], object=meshes["object"], id=str(scene.get("id", frame.name)),
+        side=hand.get("side", "right"), hand_params=params,
+        joints_w=joints_h @ wTh[:3, :3].T + wTh[:3, 3],
+        hand_material=_check_material(hand.get("material"), "hand.material"),
+        object_material=_check_material(obj.get("material"), "object.material"),
+        object_category=obj.get("category"), object_id=obj.get("id"),
+        wTo=None if wTo is None else _rigid(wTo, "object.wTo"),
+        views=views,
+        source={"kind": "ground-truth", "frame_dir": str(frame.resolve())},
+        timings={"from_frame_s": round(time.perf_counter() - t0, 4)},
+    ))

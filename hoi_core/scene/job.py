@@ -1,0 +1,340 @@
+"""Job files (TOML): what a dataset job plans and renders. Reference: docs/jobs.md.
+
+::
+
+    [job]
+    name = "demo"          # free text
+    frames = 2             # number of frames (>= 1)
+    seed = 7               # frame i is planned from seed (seed, i): shards and reruns agree
+
+    [render]
+    width = 128            # pixels
+    height = 128
+    samples = 8            # Cycles samples per pixel
+    denoise = false        # OIDN denoising
+    device = "auto"        # "auto" | "cpu" | "gpu" (read by the renderer)
+    threads = 0            # render threads, 0 = all (read by the renderer)
+
+    [scene]
+    views = 8              # cameras per frame
+    rig = "dexycb"         # "dexycb" (cameras 0.5-1.2 m around the hand) | "obman" (one close view)
+    clutter = [0, 3]       # distractors per frame: an int or [min, max]
+    side = "right"         # "right" | "left" | "random"
+    held_prob = 0.5        # probability that the object is lifted off the table
+    table = true
+    distance = [0.5, 1.2]  # camera-wrist distance range (m)
+    hfov_deg = [40, 70]    # horizontal field of view range (degrees)
+    world_image_prob = 0.3 # probability of a picture background
+
+    [objects]
+    categories = ["obman"]     # category names, or the groups "obman", "unseen", "all"
+    meshes = []                # mesh files (OBJ/PLY/STL/GLB), relative to the job file
+    mesh_units = "m"           # their length unit: m, cm, mm, in
+    mesh_scale_to = 0.15       # optional: rescale so the longest side is this many metres
+    distractors = ["all"]      # categories of clutter objects
+
+    [splits]
+    train = 0.8                # fractions, summing to 1
+    val = 0.1
+    test = 0.1
+    test_categories = []       # optional unseen-category split: test frames use only these,
+                               # train/val frames never do
+
+    [grasp]
+    fast = true                # fast grasp synthesis settings
+    candidates = 4             # grasps synthesised per object (the best is used)
+    attempts = 3               # objects tried per frame before the frame counts as failed
+"""
+from __future__ import annotations
+
+import math
+import os
+import tomllib
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from hoi_core.errors import InputError
+
+SPLITS = ("train", "val", "test")
+
+_SCHEMA = {
+    "job": {"name": str, "frames": int, "seed": int, "description": str},
+    "render": {"width": int, "height": int, "samples": int, "denoise": bool, "device": str,
+               "threads": int},
+    "scene": {"views": int, "rig": str, "clutter": "intrange", "side": str, "held_prob": float,
+              "table": bool, "distance": "range", "hfov_deg": "range", "world_image_prob": float,
+              "lift": "range"},
+    "objects": {"categories": "strlist", "meshes": "strlist", "distractors": "strlist",
+                "mesh_units": str, "mesh_scale_to": float},
+    "splits": {"train": float, "val": float, "test": float, "test_categories": "strlist"},
+    "grasp": {"fast": bool, "candidates": int, "attempts": int},
+}
+_REQUIRED = {"job": ("frames", "seed")}
+
+
+class JobError(InputError):  # noqa: N818 (named like SpecError)
+    """An invalid job file; the message names the file and the key (``[scene].clutter``)."""
+
+
+@dataclass
+class Job:
+    path: str
+    name: str
+    frames: int
+    seed: int
+    render: dict
+    settings: "object"  # hoi_core.scene.sample.SceneSettings
+    splits: dict
+    test_categories: tuple = ()
+    raw: dict = field(default_factory=dict)
+
+    # -- per-frame derivations (pure functions of the job seed and the frame index) ------------
+    def frame_seed(self, i: int) -> int:
+        """The frame's scene seed, derived from (job seed, frame index) only."""
+        return int(np.random.SeedSequence([self.seed, int(i)]).generate_state(1, np.uint32)[0])
+
+    def frame_id(self, i: int) -> str:
+        return f"{int(i):06d}"
+
+    def frame_split(self, i: int) -> str:
+        u = np.random.default_rng(np.random.SeedSequence([self.seed, int(i), 0x5117])).random()
+        acc = 0.0
+        for s in SPLITS:
+            acc += self.splits[s]
+            if u < acc:
+                return s
+        return [s for s in SPLITS if self.splits[s] > 0][-1]
+
+    def frame_settings(self, split: str):
+        """Scene settings for a frame of ``split``: with ``test_categories``, test frames sample
+        only those categories and the other splits never do."""
+        from dataclasses import replace
+
+        st = self.settings
+        if not self.test_categories:
+            return st
+        if split == "test":
+            return replace(st, categories=tuple(self.test_categories), mesh_files=())
+        return replace(st, categories=tuple(c for c in st.categories if c not in self.test_categories))
+
+
+def _err(path, key, msg):
+    return JobError(f"{path}: {key}: {msg}" if path else f"{key}: {msg}")
+
+
+def _check_type(path, key, v, kind):
+    def isnum(x):
+        return isinstance(x, (int, float)) and not isinstance(x, bool)
+
+    if kind is int:
+        if not isinstance(v, int) or isinstance(v, bool):
+            raise _err(path, key, f"expected an integer, got {v!r}")
+        return v
+    if kind is float:
+        if not isnum(v) or not math.isfinite(v):
+            raise _err(path, key, f"expected a number, got {v!r}")
+        return float(v)
+    if kind is bool:
+        if not isinstance(v, bool):
+            raise _err(path, key, f"expected true or false, got {v!r}")
+        return v
+    if kind is str:
+        if not isinstance(v, str):
+            raise _err(path, key, f"expected a string, got {v!r}")
+        return v
+    if kind == "strlist":
+        if not isinstance(v, list) or not all(isinstance(x, str) and x for x in v):
+            raise _err(path, key, f"expected a list of strings, got {v!r}")
+        return tuple(v)
+    if kind == "range":
+        if not (isinstance(v, list) and len(v) == 2 and all(isnum(x) and math.isfinite(x) for x in v)):
+            raise _err(path, key, f"expected [min, max] numbers, got {v!r}")
+        if v[0] > v[1]:
+            raise _err(path, key, f"min > max in {v!r}")
+        return (float(v[0]), float(v[1]))
+    if kind == "intrange":
+        if isinstance(v, int) and not isinstance(v, bool):
+            v = [v, v]
+        if isinstance(v, str):  # "0..3"
+            try:
+                v = parse_int_range(v, f"{path}: {key}")
+            except InputError as e:
+                raise JobError(str(e)) from None
+        if not (isinstance(v, (list, tuple)) and len(v) == 2
+                and all(isinstance(x, int) and not isinstance(x, bool) for x in v)):
+            raise _err(path, key, f"expected an integer or [min, max] integers, got {v!r}")
+        if v[0] < 0 or v[0] > v[1]:
+            raise _err(path, key, f"need 0 <= min <= max, got {list(v)}")
+        return (int(v[0]), int(v[1]))
+    raise AssertionError(kind)
+
+
+def parse_int_range(text: str, what: str = "range") -> tuple[int, int]:
+    """``"3"`` → (3, 3); ``"0..3"`` → (0, 3) (inclusive)."""
+    s = str(text).strip()
+    try:
+        if ".." in s:
+            a, b = s.split("..", 1)
+            lo, hi = int(a), int(b)
+        else:
+            lo = hi = int(s)
+    except ValueError:
+        raise InputError(f"{what}: expected N or MIN..MAX (integers), got {text!r}") from None
+    if lo < 0 or hi < lo:
+        raise InputError(f"{what}: need 0 <= MIN <= MAX, got {text!r}")
+    return lo, hi
+
+
+def expand_categories(path, key, names) -> tuple:
+    """Category names and groups (obman, unseen, all) → category tuple; errors name ``key``."""
+    from hoi_core.objects import CATEGORIES, OBMAN_CATEGORIES, UNSEEN_CATEGORIES
+
+    groups = {"obman": OBMAN_CATEGORIES, "unseen": UNSEEN_CATEGORIES, "all": CATEGORIES}
+    out = []
+    for n in names:
+        if n in groups:
+            out += [c for c in groups[n] if c not in out]
+        elif n in CATEGORIES:
+            if n not in out:
+                out.append(n)
+        else:
+            raise _err(path, key, f"unknown category {n!r}; categories: {', '.join(CATEGORIES)}; "
+                                  "groups: obman, unseen, all")
+    return tuple(out)
+
+
+def parse_job(raw: dict, path: str = "<job>") -> Job:
+    """Validate a parsed TOML document; every error names ``path`` and the key."""
+    from hoi_core.scene.sample import RIGS, SceneSettings
+
+    if not isinstance(raw, dict):
+        raise _err(path, "<file>", "not a TOML table")
+    for sect in raw:
+        if sect not in _SCHEMA:
+            raise _err(path, f"[{sect}]", f"unknown section (allowed: {', '.join(_SCHEMA)})")
+    vals: dict = {}
+    for sect, keys in _SCHEMA.items():
+        table = raw.get(sect, {})
+        if not isinstance(table, dict):
+            raise _err(path, f"[{sect}]", "must be a table")
+        for k in table:
+            if k not in keys:
+                raise _err(path, f"[{sect}].{k}", f"unknown key (allowed: {', '.join(keys)})")
+        for k in _REQUIRED.get(sect, ()):
+            if k not in table:
+                raise _err(path, f"[{sect}].{k}", "missing required key")
+        vals[sect] = {k: _check_type(path, f"[{sect}].{k}", v, keys[k]) for k, v in table.items()}
+
+    j, r, s, o, sp, g = (vals[k] for k in ("job", "render", "scene", "objects", "splits", "grasp"))
+
+    def positive(sect, key, value, lo=1):
+        if value < lo:
+            raise _err(path, f"[{sect}].{key}", f"must be >= {lo}, got {value}")
+        return value
+
+    frames = positive("job", "frames", j["frames"])
+    if j["seed"] < 0:
+        raise _err(path, "[job].seed", f"must be >= 0, got {j['seed']}")
+    width = positive("render", "width", r.get("width", 256), 8)
+    height = positive("render", "height", r.get("height", 256), 8)
+    if max(width, height) > 8192:
+        raise _err(path, "[render].width/height", f"at most 8192 pixels, got {width}x{height}")
+    samples = positive("render", "samples", r.get("samples", 16))
+    device = r.get("device", "auto")
+    if device not in ("auto", "cpu", "gpu"):
+        raise _err(path, "[render].device", f"must be auto, cpu or gpu, got {device!r}")
+    threads = r.get("threads", 0)
+    if threads < 0:
+        raise _err(path, "[render].threads", f"must be >= 0, got {threads}")
+    render = {"width": width, "height": height, "samples": samples,
+              "denoise": r.get("denoise", True), "device": device, "threads": threads}
+
+    rig = s.get("rig", "dexycb")
+    if rig not in RIGS:
+        raise _err(path, "[scene].rig", f"must be one of {', '.join(RIGS)}, got {rig!r}")
+    views = positive("scene", "views", s.get("views", 8 if rig == "dexycb" else 1))
+    if views > 64:
+        raise _err(path, "[scene].views", f"at most 64 views per frame, got {views}")
+    side = s.get("side", "right")
+    if side not in ("right", "left", "random"):
+        raise _err(path, "[scene].side", f"must be right, left or random, got {side!r}")
+    for key in ("held_prob", "world_image_prob"):
+        if key in s and not 0.0 <= s[key] <= 1.0:
+            raise _err(path, f"[scene].{key}", f"a probability in [0, 1], got {s[key]}")
+    dist = s.get("distance", (0.5, 1.2) if rig == "dexycb" else (0.35, 0.6))
+    if dist[0] <= 0.05 or dist[1] > 20:
+        raise _err(path, "[scene].distance", f"camera distances must lie in (0.05, 20] m, got {list(dist)}")
+    hfov = s.get("hfov_deg", (40.0, 70.0))
+    if hfov[0] < 5 or hfov[1] > 150:
+        raise _err(path, "[scene].hfov_deg", f"must lie in [5, 150] degrees, got {list(hfov)}")
+    lift = s.get("lift", (0.03, 0.15))
+    if lift[0] < 0:
+        raise _err(path, "[scene].lift", f"must be >= 0, got {list(lift)}")
+
+    base = os.path.dirname(os.path.abspath(path)) if path and not path.startswith("<") else os.getcwd()
+    cats = expand_categories(path, "[objects].categories", o.get("categories", ("obman",)))
+    meshes = []
+    for m in o.get("meshes", ()):
+        p = m if os.path.isabs(m) else os.path.normpath(os.path.join(base, m))
+        if not os.path.isfile(p):
+            raise _err(path, "[objects].meshes", f"mesh file not found: {m!r} (resolved to {p})")
+        meshes.append(p)
+    if not cats and not meshes:
+        raise _err(path, "[objects]", "no object sources: give categories and/or meshes")
+    units = o.get("mesh_units", "m")
+    from hoi_core.objects.io import UNITS
+
+    if units not in UNITS:
+        raise _err(path, "[objects].mesh_units", f"must be one of {', '.join(UNITS)}, got {units!r}")
+    scale_to = o.get("mesh_scale_to")
+    if scale_to is not None and not 0.01 <= scale_to <= 2.0:
+        raise _err(path, "[objects].mesh_scale_to", f"must lie in [0.01, 2] m, got {scale_to}")
+    dcats = expand_categories(path, "[objects].distractors", o.get("distractors", ("all",)))
+    if not dcats and s.get("clutter", (0, 0))[1] > 0:
+        raise _err(path, "[objects].distractors", "clutter > 0 needs at least one distractor category")
+
+    fr = {k: sp.get(k, d) for k, d in (("train", 0.8), ("val", 0.1), ("test", 0.1))}
+    for k, v in fr.items():
+        if v < 0:
+            raise _err(path, f"[splits].{k}", f"must be >= 0, got {v}")
+    if abs(sum(fr.values()) - 1.0) > 1e-6:
+        raise _err(path, "[splits]", f"train + val + test must be 1, got {sum(fr.values()):g}")
+    test_cats = expand_categories(path, "[splits].test_categories", sp.get("test_categories", ()))
+    if test_cats:
+        # held-out categories need not appear in [objects].categories: test frames use them
+        if fr["train"] + fr["val"] > 0 and not ([c for c in cats if c not in test_cats] or meshes):
+            raise _err(path, "[splits].test_categories",
+                       "holds out every category of [objects].categories: nothing left for train/val")
+
+    candidates = positive("grasp", "candidates", g.get("candidates", 4))
+    attempts = positive("grasp", "attempts", g.get("attempts", 3))
+    try:
+        settings = SceneSettings(
+            views=views, width=width, height=height, rig=rig, distance=dist, hfov_deg=hfov,
+            clutter=s.get("clutter", (0, 0)), categories=cats, mesh_files=tuple(meshes),
+            mesh_units=units, mesh_scale_to=scale_to,
+            distractor_categories=dcats, side=side, held_prob=s.get("held_prob", 0.5), lift=lift,
+            table=s.get("table", True), world_image_prob=s.get("world_image_prob", 0.3),
+            samples=samples, denoise=render["denoise"], grasp_fast=g.get("fast", True),
+            grasp_candidates=candidates, attempts=attempts)
+    except InputError as e:
+        raise JobError(f"{path}: {e}") from None
+    return Job(path=path, name=j.get("name", os.path.splitext(os.path.basename(path))[0]),
+               frames=frames, seed=j["seed"], render=render, settings=settings, splits=fr,
+               test_categories=test_cats, raw=raw)
+
+
+def load_job(path) -> Job:
+    """Read and validate a job TOML file."""
+    path = os.fspath(path)
+    try:
+        with open(path, "rb") as f:
+            raw = tomllib.load(f)
+    except FileNotFoundError:
+        raise JobError(f"{path}: job file not found") from None
+    except OSError as e:
+        raise JobError(f"{path}: cannot read: {e.strerror or e}") from None
+    except tomllib.TOMLDecodeError as e:
+        raise JobError(f"{path}: not valid TOML: {e}") from None
+    return parse_job(raw, path)

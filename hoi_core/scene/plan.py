@@ -1,0 +1,307 @@
+"""Planning: a job TOML → a planned job folder the renderer consumes (docs/jobs.md).
+
+Layout written into ``DIR``::
+
+    job.toml                 copy of the job file (a later run must use the same job)
+    plan.json                {"format": "hoi-plan", "version": 1, "job": ..., "n_frames": N,
+                              "frames": [{"id": "000000", "index": 0, "split": "train",
+                                          "scene": "plan/000000/scene.json"}, ...]}
+                             (the frames planned so far, sorted by id)
+    plan/000000/scene.json   SceneSpec + hand.npz, object.npz, distractor_00.npz, ...
+    textures/<name>.png      every scikit-image picture a planned scene references (RGB, 8 bit)
+    plan_failures.jsonl      one line per failed frame attempt {"id", "seed", "error"}
+
+Frame ``i`` is planned from a seed derived from (job seed, i) only, so any shard, any order and
+any rerun gives byte-identical ``scene.json`` files. Each frame is composed in a temporary folder
+and renamed into place when complete; frames already planned are skipped, so a killed run
+resumes. A frame that fails is logged, counted and retried on the next run; it never stops the
+job.
+"""
+from __future__ import annotations
+
+import json
+import logging
+import os
+import shutil
+import tempfile
+import time
+import traceback
+from dataclasses import dataclass, field
+
+from hoi_core.errors import HoiError, InputError
+from hoi_core.scene import spec as S
+
+log = logging.getLogger("hoi.plan")
+
+PLAN_FORMAT = "hoi-plan"
+PLAN_VERSION = 1
+
+
+@dataclass
+class PlanReport:
+    out_dir: str
+    n_frames: int  # frames of the job
+    shard: tuple | None
+    planned: list = field(default_factory=list)  # ids planned by this run
+    skipped: list = field(default_factory=list)  # ids already planned
+    failed: list = field(default_factory=list)  # (id, error)
+    seconds: float = 0.0
+
+    def summary(self) -> str:
+        sh = f" shard {self.shard[0]}/{self.shard[1]}" if self.shard else ""
+        rate = len(self.planned) / self.seconds if self.seconds > 0 and self.planned else 0.0
+        return (f"planned {len(self.planned)}, already planned {len(self.skipped)}, failed "
+                f"{len(self.failed)} of {self.n_frames} frames{sh} in {self.seconds:.1f} s "
+                f"({rate:.2f} frames/s) -> {self.out_dir}")
+
+
+def parse_shard(text) -> tuple[int, int] | None:
+    """``"i/n"`` (0 <= i < n) → (i, n); ``None`` → ``None``. Shard i holds frames with
+    index % n == i."""
+    if text is None:
+        return None
+    if isinstance(text, tuple):
+        i, n = text
+    else:
+        try:
+            a, b = str(text).split("/")
+            i, n = int(a), int(b)
+        except ValueError:
+            raise InputError(f"--shard: expected i/n with integers (e.g. 0/4), got {text!r}") from None
+    if n < 1 or not 0 <= i < n:
+        raise InputError(f"--shard: need 0 <= i < n, got {i}/{n}")
+    return i, n
+
+
+def shard_frames(n_frames: int, shard) -> list[int]:
+    if shard is None:
+        return list(range(n_frames))
+    i, n = shard
+    return [k for k in range(n_frames) if k % n == i]
+
+
+def _atomic_write_text(path: str, text: str) -> None:
+    S._atomic_write(path, text.encode("utf-8"))
+
+
+class _Lock:
+    """An exclusive advisory lock on ``path`` (shards updating plan.json); a no-op without fcntl."""
+
+    def __init__(self, path):
+        self.path = path
+
+    def __enter__(self):
+        self.f = open(self.path, "a+")
+        try:
+            import fcntl
+
+            fcntl.flock(self.f.fileno(), fcntl.LOCK_EX)
+        except ImportError:  # pragma: no cover (Windows)
+            pass
+        return self
+
+    def __exit__(self, *exc):
+        try:
+            import fcntl
+
+            fcntl.flock(self.f.fileno(), fcntl.LOCK_UN)
+        except ImportError:  # pragma: no cover
+            pass
+        self.f.close()
+
+
+def _install_job(job_path: str, out_dir: str) -> None:
+    with open(job_path, "rb") as f:
+        data = f.read()
+    dst = os.path.join(out_dir, "job.toml")
+    if os.path.exists(dst):
+        with open(dst, "rb") as f:
+            old = f.read()
+        if old != data:
+            raise InputError(f"{out_dir}: already holds a different job (job.toml differs from "
+                             f"{job_path}); use a new --out folder or the same job file")
+        return
+    S._atomic_write(dst, data)
+
+
+def frame_is_planned(out_dir: str, fid: str) -> bool:
+    p = os.path.join(out_dir, "plan", fid, "scene.json")
+    if not os.path.isfile(p):
+        return False
+    try:
+        S.load(p, check_meshes=True)
+    except S.SpecError:
+        return False
+    return True
+
+
+def export_textures(spec: dict, tex_dir: str) -> list[str]:
+    """Write every ``skimage:<name>`` picture the spec uses to ``tex_dir/<name>.png`` (once)."""
+    refs = set()
+    mats = [spec["hand"]["material"], spec["object"]["material"]] + [d["material"] for d in spec["distractors"]]
+    if spec.get("table"):
+        mats.append(spec["table"]["material"])
+    for m in mats:
+        t = m.get("texture")
+        if t and t.get("kind") == "image":
+            refs.add(t["image"])
+    if spec["world"].get("image"):
+        refs.add(spec["world"]["image"])
+    written = []
+    for ref in sorted(refs):
+        name = ref.split(":", 1)[1]
+        dst = os.path.join(tex_dir, f"{name}.png")
+        if os.path.exists(dst):
+            continue
+        import numpy as np
+        import skimage.data
+        from PIL import Image
+
+        img = np.asarray(getattr(skimage.data, name)())
+        if img.dtype == bool:
+            img = img.astype(np.uint8) * 255
+        if img.ndim == 2:
+            img = np.repeat(img[:, :, None], 3, axis=2)
+        img = np.ascontiguousarray(img[:, :, :3].astype(np.uint8))
+        os.makedirs(tex_dir, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(prefix=f".{name}.", suffix=".png", dir=tex_dir)
+        os.close(fd)
+        try:
+            Image.fromarray(img, "RGB").save(tmp, format="PNG")
+            os.replace(tmp, dst)
+        finally:
+            if os.path.exists(tmp):
+                os.unlink(tmp)
+        written.append(dst)
+    return written
+
+
+def plan_frame(job, i: int, out_dir: str) -> dict:
+    """Compose frame ``i`` of ``job`` into ``out_dir/plan/<id>/`` (atomic rename of a temporary
+    folder). Returns the spec."""
+    from hoi_core.scene.sample import compose_scene
+
+    fid = job.frame_id(i)
+    split = job.frame_split(i)
+    plan_root = os.path.join(out_dir, "plan")
+    os.makedirs(plan_root, exist_ok=True)
+    tmp = tempfile.mkdtemp(prefix=f".{fid}.tmp-", dir=plan_root)
+    try:
+        spec = compose_scene(job.frame_seed(i), job.frame_settings(split), out_dir=tmp,
+                             scene_id=fid, split=split)
+        export_textures(spec, os.path.join(out_dir, "textures"))
+        dst = os.path.join(plan_root, fid)
+        if os.path.isdir(dst):  # a broken leftover (frame_is_planned said no): replace it
+            shutil.rmtree(dst)
+        os.replace(tmp, dst)
+    finally:
+        if os.path.isdir(tmp):
+            shutil.rmtree(tmp, ignore_errors=True)
+    return spec
+
+
+def _remove_leftovers(job, out_dir: str, shard) -> None:
+    """Temporary frame folders a killed run left behind (only this shard's frames)."""
+    root = os.path.join(out_dir, "plan")
+    if not os.path.isdir(root):
+        return
+    mine = {job.frame_id(i) for i in shard_frames(job.frames, shard)}
+    for name in os.listdir(root):
+        if name.startswith(".") and ".tmp-" in name and name[1:].split(".tmp-")[0] in mine:
+            shutil.rmtree(os.path.join(root, name), ignore_errors=True)
+
+
+def _planned_frames(job, out_dir: str) -> list[dict]:
+    out = []
+    for i in range(job.frames):
+        fid = job.frame_id(i)
+        if os.path.isfile(os.path.join(out_dir, "plan", fid, "scene.json")):
+            out.append({"id": fid, "index": i, "split": job.frame_split(i),
+                        "scene": f"plan/{fid}/scene.json"})
+    return out
+
+
+def write_plan_index(job, out_dir: str) -> dict:
+    """(Re)write ``plan.json`` from the frames on disk, under a lock so shards do not race."""
+    with _Lock(os.path.join(out_dir, ".plan.lock")):
+        doc = {"format": PLAN_FORMAT, "version": PLAN_VERSION, "job": job.name, "seed": job.seed,
+               "n_frames": job.frames, "frames": _planned_frames(job, out_dir)}
+        _atomic_write_text(os.path.join(out_dir, "plan.json"), json.dumps(doc, indent=1) + "\n")
+    return doc
+
+
+def read_plan(out_dir: str) -> dict:
+    """Read and check ``plan.json`` of a planned folder."""
+    p = os.path.join(out_dir, "plan.json")
+    try:
+        with open(p, encoding="utf-8") as f:
+            doc = json.load(f)
+    except FileNotFoundError:
+        raise InputError(f"{out_dir}: no plan.json (run `hoi plan JOB.toml --out {out_dir}` first)") from None
+    except (OSError, json.JSONDecodeError) as e:
+        raise InputError(f"{p}: unreadable: {e}") from None
+    if doc.get("format") != PLAN_FORMAT or doc.get("version") != PLAN_VERSION:
+        raise InputError(f"{p}: not a {PLAN_FORMAT} v{PLAN_VERSION} file "
+                         f"(format {doc.get('format')!r}, version {doc.get('version')!r})")
+    if not isinstance(doc.get("frames"), list):
+        raise InputError(f"{p}: 'frames' must be a list")
+    for k, fr in enumerate(doc["frames"]):
+        if not isinstance(fr, dict) or not all(isinstance(fr.get(key), str) for key in ("id", "split", "scene")):
+            raise InputError(f"{p}: frames[{k}] needs string id, split and scene")
+    return doc
+
+
+def plan_job(job_path, out_dir, shard=None, progress: bool = False, limit: int | None = None) -> PlanReport:
+    """Plan the frames of ``job_path`` (those of ``shard`` = (i, n) or "i/n") into ``out_dir``.
+
+    Skips frames already planned; logs failures to ``plan_failures.jsonl`` and counts them in the
+    report without stopping. ``limit`` plans at most that many new frames (for tests/previews)."""
+    from hoi_core.scene.job import load_job
+
+    t0 = time.perf_counter()
+    job_path, out_dir = os.fspath(job_path), os.fspath(out_dir)
+    job = load_job(job_path)
+    shard = parse_shard(shard)
+    os.makedirs(out_dir, exist_ok=True)
+    _install_job(job_path, out_dir)
+    report = PlanReport(out_dir=out_dir, n_frames=job.frames, shard=shard)
+    _remove_leftovers(job, out_dir, shard)
+    todo = []
+    for i in shard_frames(job.frames, shard):
+        (report.skipped if frame_is_planned(out_dir, job.frame_id(i)) else todo).append(i)
+    report.skipped = [job.frame_id(i) for i in report.skipped]
+    if limit is not None:
+        todo = todo[:limit]
+    bar = None
+    if progress and todo:
+        from tqdm import tqdm
+
+        bar = tqdm(total=len(todo), unit="frame", desc="plan", dynamic_ncols=True)
+    try:
+        for i in todo:
+            fid = job.frame_id(i)
+            try:
+                plan_frame(job, i, out_dir)
+                report.planned.append(fid)
+            except KeyboardInterrupt:
+                raise
+            except Exception as e:  # a failing frame must not stop the job: log and count it
+                msg = f"{type(e).__name__}: {e}"
+                log.warning("frame %s failed: %s", fid, msg)
+                log.debug("%s", traceback.format_exc())
+                report.failed.append((fid, msg))
+                with open(os.path.join(out_dir, "plan_failures.jsonl"), "a", encoding="utf-8") as f:
+                    f.write(json.dumps({"id": fid, "seed": job.frame_seed(i), "error": msg}) + "\n")
+            if bar is not None:
+                bar.update(1)
+                bar.set_postfix(failed=len(report.failed))
+    finally:
+        if bar is not None:
+            bar.close()
+        write_plan_index(job, out_dir)
+        report.seconds = time.perf_counter() - t0
+    return report
+
+
+__all__ = ["plan_job", "plan_frame", "parse_shard", "shard_frames", "read_plan", "write_plan_index",
+           "export_textures", "frame_is_planned", "PlanReport", "HoiError"]

@@ -1,0 +1,92 @@
+"""Training the P-VQ-VAE on one part's TSDFs (``hoi train ae --dataset DIR --part hand|object``).
+
+Each step: ``batch`` TSDF grids (frames drawn by a seeded numpy generator, a fresh permutation per
+epoch), ``n_query`` query voxels per grid (half from the truncation band), loss Eq. 2, Adam, then the
+dead-code restart check. Every ``ckpt_every`` steps (and at the end) the run folder gets an atomic
+``model.safetensors`` (empty-space code moved to index 0) and ``train_state.safetensors``; ``--resume``
+continues from them bit-for-bit in the sampling order.
+"""
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import numpy as np
+
+from hoi_core.errors import InputError
+from hoi_core.train import common
+from hoi_core.train.datasets import PARTS, frames_with_sdf, load_sdf
+
+
+def train_ae(dataset, part: str, out, preset: str = "cpu", steps: int = 2000, batch: int = 8,
+             lr: float = 1e-3, seed: int = 0, split: str | None = "train", resume: bool = False,
+             ckpt_every: int = 200, log_every: int = 20, device: str = "auto", overrides: dict | None = None,
+             quiet: bool = False) -> dict:
+    import torch
+
+    from hoi_core.models.configs import pvqvae_config
+    from hoi_core.models.pvqvae import PVQVAE, sample_queries
+
+    if part not in PARTS:
+        raise InputError(f"--part {part!r}: choose hand or object")
+    if steps < 1 or batch < 1:
+        raise InputError("--steps and --batch must be positive")
+    run = common.prepare_run(out, resume)
+    dev = common.resolve_device(device)
+    if resume:
+        from hoi_core.models.checkpoint import load_checkpoint
+        meta, tensors = load_checkpoint(run / common.MODEL, kind="pvqvae")
+        model = PVQVAE.from_tensors(meta["config"], tensors, where=str(run / common.MODEL)).train()
+        part = meta["info"].get("part", part)
+    else:
+        model = PVQVAE(pvqvae_config(preset, **(overrides or {}))).train()
+    cfg = model.cfg
+    frames = frames_with_sdf(dataset, cfg.res, split)
+    model.to(dev)
+    opt = torch.optim.Adam(model.parameters(), lr=lr)
+    rng = np.random.default_rng(seed)
+    gen = torch.Generator().manual_seed(seed)
+    torch.manual_seed(seed)
+    step = 0
+    if resume:
+        st = common.load_train_state(run / common.STATE, opt, rng, gen)
+        step = st["step"]
+        order = list(st["extra"]["order"])
+        pos = int(st["extra"]["pos"])
+    else:
+        order, pos = [], 0
+    prog = common.Progress(run, steps, step, batch, log_every, quiet)
+    info = {"part": part, "dataset": str(Path(dataset).resolve()), "split": split, "n_frames": len(frames),
+            "seed": seed, "lr": lr, "batch": batch, "device": str(dev)}
+    t_start = time.perf_counter()
+
+    def save(step_now: int):
+        model.canonicalise_empty_code()
+        model.to("cpu")
+        model.save(run / common.MODEL, info={**info, "step": step_now,
+                                              "n_restarts": int(model.quantizer.n_restarts),
+                                              "train_s": round(time.perf_counter() - t_start, 1)})
+        model.to(dev)
+        common.save_train_state(run / common.STATE, step_now, opt, rng, gen,
+                                {"order": [int(i) for i in order], "pos": pos, "part": part})
+
+    while step < steps:
+        idx = []
+        while len(idx) < batch:
+            if pos >= len(order):
+                order, pos = list(rng.permutation(len(frames))), 0
+            idx.append(order[pos])
+            pos += 1
+        grids = np.stack([load_sdf(frames[i], cfg.res, part) for i in idx])
+        x = model.normalise(torch.from_numpy(grids))
+        pts, gt = sample_queries(x, cfg.n_query, cfg.near_frac, generator=gen)
+        loss, logs, flat = model.loss(x.to(dev), pts.to(dev), gt.to(dev))
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        opt.step()
+        logs["restarted"] = model.quantizer.step_restart(flat.detach().cpu(), generator=gen)
+        step += 1
+        prog.update(step, logs)
+        if step % ckpt_every == 0 or step == steps:
+            save(step)
+    return {"run": str(run), "step": step, "checkpoint": str(run / common.MODEL)}

@@ -1,0 +1,119 @@
+"""Shared training plumbing: run folders, resumable state (safetensors + JSON, no pickle), progress.
+
+A run folder ``RUN/`` holds::
+
+    model.safetensors        the latest model checkpoint (usable for inference at any time)
+    train_state.safetensors  optimizer tensors + torch RNG state; its metadata holds the step, the numpy
+                             generator state, the optimizer's JSON fields and the command's arguments
+    log.jsonl                one JSON line per logged step
+
+Every file is written to a temporary file in the same folder and moved into place (``os.replace``):
+an interrupted run leaves the previous complete checkpoint.
+"""
+from __future__ import annotations
+
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from hoi_core.errors import InputError
+
+MODEL = "model.safetensors"
+STATE = "train_state.safetensors"
+LOG = "log.jsonl"
+
+
+def prepare_run(out, resume: bool) -> Path:
+    out = Path(out)
+    if (out / STATE).exists() and not resume:
+        raise InputError(f"--out {out}: holds a training run already; pass --resume to continue it "
+                         "or choose another folder")
+    if resume and not (out / STATE).exists():
+        raise InputError(f"--resume: {out / STATE} not found (nothing to resume)")
+    out.mkdir(parents=True, exist_ok=True)
+    return out
+
+
+def resolve_device(name: str):
+    import torch
+    if name == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    if name.startswith("cuda") and not torch.cuda.is_available():
+        raise InputError(f"--device {name}: CUDA is not available in this torch build")
+    return torch.device(name)
+
+
+def save_train_state(path, step: int, optimizer, rng: np.random.Generator, torch_gen, extra: dict) -> None:
+    import torch
+    from hoi_core.models.checkpoint import atomic_save_tensors
+
+    sd = optimizer.state_dict()
+    tensors = {"torch_rng": torch_gen.get_state()}
+    plain_state = {}
+    for pid, st in sd["state"].items():
+        for k, v in st.items():
+            if torch.is_tensor(v):
+                tensors[f"opt.{pid}.{k}"] = v
+            else:
+                plain_state.setdefault(str(pid), {})[k] = v
+    meta = {"step": int(step), "param_groups": sd["param_groups"], "plain_state": plain_state,
+            "numpy_rng": rng.bit_generator.state, "extra": extra}
+    atomic_save_tensors(tensors, path, metadata={"hoi_train_state": json.dumps(meta)})
+
+
+def load_train_state(path, optimizer, rng: np.random.Generator, torch_gen) -> dict:
+    import torch
+    from safetensors import safe_open
+    from safetensors.torch import load_file
+
+    try:
+        with safe_open(str(path), framework="pt") as f:
+            meta = json.loads(f.metadata()["hoi_train_state"])
+        tensors = load_file(str(path))
+    except Exception as e:
+        raise InputError(f"{path}: unreadable training state ({e})") from None
+    state: dict = {}
+    for k, v in tensors.items():
+        if k.startswith("opt."):
+            _, pid, name = k.split(".", 2)
+            state.setdefault(int(pid), {})[name] = v
+    for pid, st in meta["plain_state"].items():
+        state.setdefault(int(pid), {}).update(st)
+    optimizer.load_state_dict({"state": state, "param_groups": meta["param_groups"]})
+    rng.bit_generator.state = meta["numpy_rng"]
+    torch_gen.set_state(tensors["torch_rng"].to(torch.uint8))
+    return meta
+
+
+class Progress:
+    """One line per ``every`` steps (and the last): step, losses, samples/s, ETA; also log.jsonl."""
+
+    def __init__(self, run: Path, total: int, start: int, batch: int, every: int, quiet: bool = False):
+        self.run, self.total, self.start, self.batch, self.every, self.quiet = run, total, start, batch, every, quiet
+        self.t0 = time.perf_counter()
+        self.acc: dict = {}
+        self.n = 0
+
+    def update(self, step: int, logs: dict) -> dict | None:
+        for k, v in logs.items():
+            self.acc[k] = self.acc.get(k, 0.0) + float(v)
+        self.n += 1
+        if step % self.every and step != self.total:
+            return None
+        dt = time.perf_counter() - self.t0
+        done = step - self.start
+        sps = done * self.batch / max(dt, 1e-9)
+        eta = (self.total - step) * self.batch / max(sps, 1e-9)
+        rec = {"step": step, **{k: v / self.n for k, v in self.acc.items()},
+               "samples_per_s": round(sps, 2), "elapsed_s": round(dt, 1)}
+        with open(self.run / LOG, "a") as f:
+            f.write(json.dumps(rec) + "\n")
+        if not self.quiet:
+            parts = " ".join(f"{k} {v / self.n:.4f}" for k, v in self.acc.items())
+            print(f"step {step}/{self.total}  {parts}  {sps:.1f} samples/s  eta {eta / 60:.1f} min",
+                  file=sys.stdout, flush=True)
+        self.acc, self.n = {}, 0
+        return rec

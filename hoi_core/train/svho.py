@@ -1,0 +1,153 @@
+"""Single-view training of the SVHO classifier (``hoi train svho``), SVHO §3.2.
+
+1. The two trained autoencoders (``--ae-hand``, ``--ae-object``) are loaded, their empty-space codes
+   moved to index 0, and run over every training frame's TSDFs: the targets Z_h, Z_o (n³ indices).
+2. Every (frame, view) pair is one sample: the view's RGB and mask are cropped around the projected
+   hand-frame grid (``cTh = cTw @ wTh`` from the ground-truth hand pose) and resized to the model's
+   ``image_size``; a seeded brightness/contrast jitter is applied.
+3. Loss: weighted CE (empty index 0.25, others 0.75) for hand and object + ``mask_weight`` × mask CE.
+
+The checkpoint embeds both autoencoders, so ``hoi reconstruct`` needs only the SVHO file.
+"""
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import numpy as np
+
+from hoi_core.errors import InputError
+from hoi_core.train import common
+from hoi_core.train.datasets import frame_wTh, frames_with_sdf, load_sdf, load_view, view_names
+
+
+def load_ae_for_svho(path):
+    from hoi_core.models.pvqvae import PVQVAE
+    ae, meta = PVQVAE.load(path)
+    ae.canonicalise_empty_code()
+    return ae, meta
+
+
+def encode_targets(ae, frames, part: str, batch: int = 8) -> np.ndarray:
+    import torch
+    out = []
+    for i in range(0, len(frames), batch):
+        g = torch.from_numpy(np.stack([load_sdf(f, ae.cfg.res, part) for f in frames[i:i + batch]]))
+        out.append(ae.encode_indices(g).numpy().astype(np.int64))
+    return np.concatenate(out)
+
+
+def prepare_sample(frame: Path, view: str, size: int, center, side, wTh=None, with_mask: bool = True):
+    """(image (3,S,S) float32, K_crop (3,3), cTh (4,4), mask (S,S) int64 | None) for one view."""
+    from hoi_core.models.svho import crop_to_grid
+    v = load_view(frame, view, with_mask=with_mask)
+    wTh = frame_wTh(frame) if wTh is None else wTh
+    cTh = v.cTw @ wTh
+    img, Kc, m = crop_to_grid(v.image, v.K, cTh, size, center, side, mask=v.mask,
+                              where=f"{frame}/views/{view}")
+    return img, Kc, cTh, m
+
+
+def train_svho(dataset, ae_hand, ae_object, out, preset: str = "cpu", steps: int = 2000, batch: int = 8,
+               lr: float = 1e-3, seed: int = 0, split: str | None = "train", resume: bool = False,
+               ckpt_every: int = 200, log_every: int = 20, device: str = "auto", backbone: str | None = None,
+               overrides: dict | None = None, jitter: float = 0.15, quiet: bool = False) -> dict:
+    import torch
+
+    from hoi_core.models.configs import svho_config
+    from hoi_core.models.svho import SVHO
+
+    if steps < 1 or batch < 1:
+        raise InputError("--steps and --batch must be positive")
+    run = common.prepare_run(out, resume)
+    dev = common.resolve_device(device)
+    if resume:
+        model, meta = SVHO.load(run / common.MODEL)
+        info0 = meta.get("info", {})
+    else:
+        if ae_hand is None or ae_object is None:
+            raise InputError("hoi train svho needs --ae-hand and --ae-object (trained P-VQ-VAE checkpoints)")
+        aeh, mh = load_ae_for_svho(ae_hand)
+        aeo, mo = load_ae_for_svho(ae_object)
+        for p, m, want in ((ae_hand, mh, "hand"), (ae_object, mo, "object")):
+            got = m.get("info", {}).get("part")
+            if got not in (None, want):
+                raise InputError(f"--ae-{want} {p}: is an autoencoder of the {got!r} part")
+        if aeh.cfg.res != aeo.cfg.res:
+            raise InputError(f"--ae-hand is {aeh.cfg.res}³, --ae-object {aeo.cfg.res}³: train both at one resolution")
+        model = SVHO(svho_config(preset, **(overrides or {})), aeh, aeo)
+        if backbone:
+            from hoi_core.models.resnet import load_torchvision_file
+            load_torchvision_file(model.backbone, backbone)
+        info0 = {}
+    cfg = model.cfg
+    res = model.ae_hand.cfg.res
+    frames = frames_with_sdf(dataset, res, split)
+    t0 = time.perf_counter()
+    z_h = encode_targets(model.ae_hand, frames, "hand")
+    z_o = encode_targets(model.ae_object, frames, "object")
+    t_targets = time.perf_counter() - t0
+    wThs = [frame_wTh(f) for f in frames]
+    samples = [(i, v) for i, f in enumerate(frames) for v in view_names(f)]
+    if not samples:
+        raise InputError(f"--dataset {dataset}: frames have no views")
+    empty_frac = float(np.mean(np.concatenate([z_h.ravel(), z_o.ravel()]) == 0))
+    if not quiet:
+        print(f"{len(frames)} frames, {len(samples)} views; targets encoded in {t_targets:.1f} s; "
+              f"{empty_frac:.0%} of latent cells are empty space (index 0)", flush=True)
+    model.to(dev).train()
+    opt = torch.optim.Adam(model.trainable_parameters(), lr=lr)
+    rng = np.random.default_rng(seed)
+    gen = torch.Generator().manual_seed(seed)
+    torch.manual_seed(seed)
+    step, order, pos = 0, [], 0
+    if resume:
+        st = common.load_train_state(run / common.STATE, opt, rng, gen)
+        step, order, pos = st["step"], list(st["extra"]["order"]), int(st["extra"]["pos"])
+    prog = common.Progress(run, steps, step, batch, log_every, quiet)
+    info = {"dataset": str(Path(dataset).resolve()), "split": split, "n_frames": len(frames),
+            "n_views": len(samples), "seed": seed, "lr": lr, "batch": batch, "device": str(dev),
+            "empty_fraction": round(empty_frac, 4), "backbone_init": backbone or info0.get("backbone_init") or "scratch"}
+    t_start = time.perf_counter()
+
+    def save(step_now: int):
+        model.to("cpu")
+        model.save(run / common.MODEL, info={**info, "step": step_now,
+                                              "train_s": round(time.perf_counter() - t_start, 1)})
+        model.to(dev)
+        common.save_train_state(run / common.STATE, step_now, opt, rng, gen,
+                                {"order": [int(i) for i in order], "pos": pos})
+
+    while step < steps:
+        items = []
+        while len(items) < batch:
+            if pos >= len(order):
+                order, pos = list(rng.permutation(len(samples))), 0
+            items.append(samples[order[pos]])
+            pos += 1
+        imgs, Ks, cThs, masks = [], [], [], []
+        for fi, vname in items:
+            img, Kc, cTh, m = prepare_sample(frames[fi], vname, cfg.image_size, cfg.grid_center,
+                                             cfg.grid_side, wThs[fi])
+            if jitter > 0:
+                a = 1.0 + rng.uniform(-jitter, jitter)
+                b = rng.uniform(-jitter, jitter) * 0.5
+                img = np.clip(img * a + b, 0.0, 1.0)
+            imgs.append(img)
+            Ks.append(Kc)
+            cThs.append(cTh)
+            masks.append(m)
+        fidx = [fi for fi, _ in items]
+        img_t = torch.from_numpy(np.stack(imgs).astype(np.float32)).to(dev)
+        out = model(img_t, torch.from_numpy(np.stack(Ks)).float().to(dev),
+                    torch.from_numpy(np.stack(cThs)).float().to(dev))
+        loss, logs = model.loss(out, torch.from_numpy(z_h[fidx]).to(dev), torch.from_numpy(z_o[fidx]).to(dev),
+                                torch.from_numpy(np.stack(masks)).to(dev))
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        opt.step()
+        step += 1
+        prog.update(step, logs)
+        if step % ckpt_every == 0 or step == steps:
+            save(step)
+    return {"run": str(run), "step": step, "checkpoint": str(run / common.MODEL)}

@@ -1,0 +1,265 @@
+"""Render a planned job folder: shards, resume, progress, per-frame error log.
+
+``render_job(DIR)`` renders every frame of ``DIR/plan.json`` that is not complete yet:
+
+- ``shard=(i, n)`` takes the frames at positions k with k % n == i (0-based, disjoint, covering);
+  shards may run at the same time on the same folder.
+- resume: a frame is complete when ``frames/<id>/`` exists (it is renamed into place only after
+  every file is written); a complete frame missing from ``index.jsonl`` (killed between rename and
+  append) gets its line on restart; ``frames/.tmp-<id>/`` of this shard's frames are deleted.
+- a frame that raises is logged to ``errors.jsonl`` (id, error, traceback) and the job goes on;
+  it is retried on the next run.
+- memory stays flat: the Blender session is reset to factory settings before every frame.
+"""
+from __future__ import annotations
+
+import json
+import os
+import sys
+import time
+import traceback
+
+from hoi_core.data import format as fmt
+from hoi_core.scene import spec as spec_mod
+from render_jobs import build, compat, passes, writer
+
+
+class JobError(RuntimeError):
+    """A planned folder that cannot be rendered at all (missing or bad plan.json, bad shard)."""
+
+
+def parse_shard(text: str | None) -> tuple[int, int]:
+    if text is None:
+        return 0, 1
+    try:
+        i, n = (int(x) for x in str(text).split("/"))
+    except ValueError:
+        raise JobError(f"--shard must look like i/n (e.g. 0/4), got {text!r}") from None
+    if n < 1 or not 0 <= i < n:
+        raise JobError(f"--shard {text}: need 0 <= i < n")
+    return i, n
+
+
+def load_plan(root: str) -> list[dict]:
+    path = os.path.join(root, fmt.PLAN_JSON)
+    try:
+        with open(path, encoding="utf-8") as f:
+            plan = json.load(f)
+    except FileNotFoundError:
+        raise JobError(f"{path}: not found (run `hoi plan JOB.toml --out {root}` first)") from None
+    except (OSError, json.JSONDecodeError) as e:
+        raise JobError(f"{path}: cannot read: {e}") from None
+    if not isinstance(plan, dict) or plan.get("format") != "hoi-plan":
+        raise JobError(f"{path}: not a hoi-plan file (format {plan.get('format') if isinstance(plan, dict) else None!r})")
+    if plan.get("version") != 1:
+        raise JobError(f"{path}: unsupported plan version {plan.get('version')!r} (this renderer knows 1)")
+    frames = plan.get("frames")
+    if not isinstance(frames, list):
+        raise JobError(f"{path}: 'frames' must be a list")
+    seen = set()
+    for k, fr in enumerate(frames):
+        if not isinstance(fr, dict) or not isinstance(fr.get("id"), str) or not isinstance(fr.get("scene"), str):
+            raise JobError(f"{path}: frames[{k}] needs string 'id' and 'scene'")
+        if fr["id"] in seen or "/" in fr["id"] or fr["id"].startswith("."):
+            raise JobError(f"{path}: frames[{k}].id {fr['id']!r} is duplicated or not a plain name")
+        seen.add(fr["id"])
+    return frames
+
+
+def read_index(root: str) -> list[dict]:
+    path = os.path.join(root, fmt.INDEX)
+    out = []
+    if not os.path.exists(path):
+        return out
+    with open(path, encoding="utf-8") as f:
+        for line in f:
+            line = line.strip()
+            if not line:
+                continue
+            try:
+                out.append(json.loads(line))
+            except json.JSONDecodeError:
+                continue  # a torn last line cannot happen with single writes, but never crash on it
+    return out
+
+
+def ensure_dataset_json(root: str) -> None:
+    path = os.path.join(root, fmt.DATASET_JSON)
+    if not os.path.exists(path):
+        writer.write_json(path, fmt.dataset_info())
+
+
+def texture_refs(spec: dict) -> set[str]:
+    refs = set()
+    mats = [spec["hand"]["material"], spec["object"]["material"]] + [d["material"] for d in spec["distractors"]]
+    if spec.get("table"):
+        mats.append(spec["table"]["material"])
+    for m in mats:
+        t = m.get("texture")
+        if t and t.get("kind") == "image" and t.get("image"):
+            refs.add(t["image"])
+    if spec["world"].get("image"):
+        refs.add(spec["world"]["image"])
+    return refs
+
+
+def ensure_textures(spec: dict, tex_dir: str) -> None:
+    """Export missing ``skimage:<name>`` pictures to ``tex_dir/<name>.png`` when scikit-image is
+    importable (the project venv). Inside a stock Blender the files must come from ``hoi plan``."""
+    missing = [r for r in texture_refs(spec) if r.startswith("skimage:")
+               and not os.path.isfile(os.path.join(tex_dir, r.split(":", 1)[1] + ".png"))]
+    if not missing:
+        return
+    try:
+        import numpy as np
+        import skimage.data
+    except ImportError:
+        return  # build.resolve_image raises a clear error naming the missing file
+    os.makedirs(tex_dir, exist_ok=True)
+    for ref in missing:
+        name = ref.split(":", 1)[1]
+        img = np.asarray(getattr(skimage.data, name)())
+        if img.dtype == bool:
+            img = img.astype(np.uint8) * 255
+        elif img.dtype != np.uint8:
+            img = np.clip(img.astype(np.float64) / max(float(img.max()), 1e-9) * 255, 0, 255).astype(np.uint8)
+        if img.ndim == 2:
+            img = np.repeat(img[..., None], 3, axis=2)
+        writer.write_png(os.path.join(tex_dir, name + ".png"), np.ascontiguousarray(img[..., :3]), srgb=True)
+
+
+class Progress:
+    """tqdm when importable (frames/s and ETA), else a plain line per frame on stderr."""
+
+    def __init__(self, total: int, initial_done: int, enabled: bool, desc: str):
+        self.total, self.n, self.enabled = total, 0, enabled
+        self.t0 = time.perf_counter()
+        self.bar = None
+        if enabled:
+            try:
+                from tqdm import tqdm
+                self.bar = tqdm(total=total, desc=desc, unit="frame", file=sys.stderr, dynamic_ncols=True)
+            except ImportError:
+                self.bar = None
+        self.desc = desc
+        if enabled and initial_done:
+            print(f"{desc}: {initial_done} frame(s) already complete, {total} to render", file=sys.stderr)
+
+    def update(self, failed: int) -> None:
+        self.n += 1
+        if not self.enabled:
+            return
+        if self.bar is not None:
+            self.bar.set_postfix(failed=failed)
+            self.bar.update(1)
+            return
+        dt = time.perf_counter() - self.t0
+        rate = self.n / dt if dt > 0 else 0.0
+        eta = (self.total - self.n) / rate if rate > 0 else float("inf")
+        print(f"{self.desc}: {self.n}/{self.total} frames, {rate:.2f} frames/s, ETA {eta:.0f} s, "
+              f"{failed} failed", file=sys.stderr, flush=True)
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.close()
+
+
+def render_frame(root: str, frame: dict, device: str, threads: int | None, gt_passes: bool = True) -> dict:
+    """Render one planned frame into frames/.tmp-<id>, then rename it into place. Returns the
+    index line (not yet appended)."""
+    import bpy
+
+    t0 = time.perf_counter()
+    spec_path = os.path.join(root, frame["scene"])
+    spec = spec_mod.load(spec_path)
+    spec_dir = os.path.dirname(os.path.abspath(spec_path))
+    tex_dir = fmt.textures_dir(root)
+    ensure_textures(spec, tex_dir)
+    scene = compat.reset_scene()
+    used = compat.select_device(scene, device)
+    built = build.build_scene(spec, spec_dir, texture_dirs=[tex_dir, spec_dir], gt_passes=gt_passes,
+                              threads=threads)
+    scene = built["scene"]
+    tmp = fmt.temp_frame_dir(root, frame["id"])
+    final = fmt.frame_dir(root, frame["id"])
+    writer.remove_tree(tmp)
+    os.makedirs(tmp)
+    for i, (cam_obj, cam) in enumerate(zip(built["cameras"], spec["cameras"])):
+        p = passes.render_view(scene, cam_obj, cam, os.path.join(tmp, f"render_{i:02d}.exr"), gt_passes)
+        arrays = writer.view_arrays(p, cam) if gt_passes else {"rgb": writer.srgb_encode(p.rgb_linear)}
+        writer.write_view(os.path.join(tmp, "views", fmt.view_name(i)), arrays, cam)
+    hm = build.load_mesh(os.path.join(spec_dir, spec["hand"]["mesh"]))
+    om = build.load_mesh(os.path.join(spec_dir, spec["object"]["mesh"]))
+    writer.write_frame_meta(tmp, final, spec, spec_dir, frame, hm, om, bpy.app.version_string)
+    writer.commit_frame(tmp, final)
+    return {"id": frame["id"], "split": frame.get("split", "train"), "views": len(spec["cameras"]),
+            "seconds": round(time.perf_counter() - t0, 3), "device": used}
+
+
+def render_job(root: str, shard: tuple[int, int] = (0, 1), device: str = "auto", threads: int | None = None,
+               progress: bool = True, limit: int | None = None) -> dict:
+    """Render the missing frames of this shard. Returns {"rendered", "failed", "skipped", "total"}."""
+    root = os.path.abspath(root)
+    i, n = shard
+    frames = load_plan(root)
+    # shard by the frame's job index (plan.json of a sharded plan may list only some frames)
+    mine = [fr for k, fr in enumerate(frames) if int(fr.get("index", k)) % n == i]
+    os.makedirs(os.path.join(root, fmt.FRAMES), exist_ok=True)
+    ensure_dataset_json(root)
+    indexed = {e.get("id") for e in read_index(root)}
+    done = set()
+    for fr in mine:
+        tmp = fmt.temp_frame_dir(root, fr["id"])
+        if os.path.exists(tmp):
+            writer.remove_tree(tmp)  # stale: a previous run of this shard was killed mid-frame
+        if os.path.isdir(fmt.frame_dir(root, fr["id"])):
+            done.add(fr["id"])
+            if fr["id"] not in indexed:  # killed between the rename and the index append
+                writer.append_line(os.path.join(root, fmt.INDEX),
+                                   {"id": fr["id"], "split": fr.get("split", "train"), "recovered": True})
+    todo = [fr for fr in mine if fr["id"] not in done]
+    if limit is not None:
+        todo = todo[:limit]
+    bar = Progress(len(todo), len(done), progress, f"render {i}/{n}")
+    rendered = failed = 0
+    try:
+        for fr in todo:
+            try:
+                line = render_frame(root, fr, device, threads)
+            except Exception as e:  # log, clean up, go on with the next frame
+                failed += 1
+                writer.remove_tree(fmt.temp_frame_dir(root, fr["id"]))
+                writer.append_line(os.path.join(root, fmt.ERRORS), {
+                    "id": fr["id"], "error": f"{type(e).__name__}: {e}",
+                    "traceback": traceback.format_exc(), "time": time.time()})
+                print(f"frame {fr['id']} failed: {type(e).__name__}: {e}", file=sys.stderr, flush=True)
+            else:
+                writer.append_line(os.path.join(root, fmt.INDEX), line)
+                rendered += 1
+            bar.update(failed)
+    finally:
+        bar.close()
+    return {"rendered": rendered, "failed": failed, "skipped": len(done), "total": len(mine)}
+
+
+def main(argv: list[str] | None = None) -> int:
+    import argparse
+
+    p = argparse.ArgumentParser(prog="python -m render_jobs",
+                                description="Render a planned HOI job folder (made by `hoi plan`).")
+    p.add_argument("dir", help="planned job folder (holds plan.json)")
+    p.add_argument("--shard", default=None, help="i/n: render frames whose job index k has k %% n == i (0-based)")
+    p.add_argument("--device", default="auto", choices=("auto", "cpu", "gpu"),
+                   help="Cycles device (auto: a GPU when Cycles finds one, else the CPU)")
+    p.add_argument("--threads", type=int, default=None, help="Cycles CPU threads (default: all cores)")
+    p.add_argument("--limit", type=int, default=None, help="render at most this many frames, then stop")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    args = p.parse_args(argv)
+    try:
+        summary = render_job(args.dir, parse_shard(args.shard), args.device, args.threads,
+                             not args.no_progress, args.limit)
+    except (JobError, spec_mod.SpecError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    print(json.dumps(summary), flush=True)
+    return 1 if summary["failed"] else 0

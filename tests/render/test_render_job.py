@@ -1,0 +1,147 @@
+"""Job robustness: shards, resume after SIGKILL, failing frames, determinism (real bpy renders)."""
+from __future__ import annotations
+
+import filecmp
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+
+import render_scenes as scenes
+from render_jobs import job
+
+REPO = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+KW = dict(width=48, height=48, n_views=3, samples=2)
+
+
+def _cmd(root, *extra):
+    return [sys.executable, "-m", "render_jobs", str(root), "--no-progress", "--threads", "1", *extra]
+
+
+def _files(root):
+    out = {}
+    for d, _dirs, files in os.walk(os.path.join(root, "frames")):
+        for f in files:
+            p = os.path.join(d, f)
+            out[os.path.relpath(p, root)] = p
+    return out
+
+
+def _index_ids(root):
+    with open(os.path.join(root, "index.jsonl")) as f:
+        return [json.loads(line)["id"] for line in f if line.strip()]
+
+
+def _same_dataset(a, b):
+    fa, fb = _files(a), _files(b)
+    assert sorted(fa) == sorted(fb)
+    diff = [k for k in fa if not filecmp.cmp(fa[k], fb[k], shallow=False)]
+    assert diff == [], diff[:5]
+
+
+@pytest.fixture(scope="module")
+def reference(tmp_path_factory):
+    root = tmp_path_factory.mktemp("ref")
+    scenes.write_job(root, 4, **KW)
+    assert job.render_job(str(root), progress=False, threads=1)["rendered"] == 4
+    return root
+
+
+def test_shards_are_disjoint_and_together_equal_one_run(reference, tmp_path):
+    scenes.write_job(tmp_path, 4, **KW)
+    procs = [subprocess.Popen(_cmd(tmp_path, "--shard", f"{i}/2"), cwd=REPO, stdout=subprocess.PIPE,
+                              stderr=subprocess.PIPE, text=True) for i in range(2)]
+    outs = [p.communicate(timeout=120) for p in procs]
+    for p, (out, err) in zip(procs, outs):
+        assert p.returncode == 0, err[-2000:]
+        assert json.loads(out.strip().splitlines()[-1])["rendered"] == 2
+    ids = _index_ids(tmp_path)
+    assert sorted(ids) == ["000000", "000001", "000002", "000003"]
+    _same_dataset(reference, tmp_path)  # same seed, same dataset (Cycles seed included)
+
+
+def test_killed_job_resumes_without_lost_or_duplicated_frames(reference, tmp_path):
+    scenes.write_job(tmp_path, 4, **KW)
+    p = subprocess.Popen(_cmd(tmp_path), cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    index = os.path.join(tmp_path, "index.jsonl")
+    deadline = time.time() + 90
+    while time.time() < deadline and p.poll() is None:
+        if os.path.exists(index) and os.path.getsize(index) > 0:
+            break
+        time.sleep(0.02)
+    os.kill(p.pid, signal.SIGKILL)
+    p.wait()
+    done = _index_ids(tmp_path)
+    assert 1 <= len(done) < 4, "kill must land mid-job"
+    # only complete frames are listed; partial work stays in a temp folder
+    for fid in done:
+        assert os.path.isdir(os.path.join(tmp_path, "frames", fid))
+    r = subprocess.run(_cmd(tmp_path), cwd=REPO, capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr[-2000:]
+    summary = json.loads(r.stdout.strip().splitlines()[-1])
+    assert summary["skipped"] >= len(done) and summary["rendered"] + summary["skipped"] == 4
+    ids = _index_ids(tmp_path)
+    assert sorted(set(ids)) == ["000000", "000001", "000002", "000003"] and len(ids) == 4
+    assert not [d for d in os.listdir(os.path.join(tmp_path, "frames")) if d.startswith(".tmp-")]
+    _same_dataset(reference, tmp_path)
+
+
+def test_stale_temp_folder_is_cleaned_and_frame_rendered(tmp_path):
+    scenes.write_job(tmp_path, 1, **KW)
+    stale = tmp_path / "frames" / ".tmp-000000"
+    (stale / "views" / "00").mkdir(parents=True)
+    (stale / "views" / "00" / "rgb.png").write_bytes(b"half")
+    assert job.render_job(str(tmp_path), progress=False)["rendered"] == 1
+    assert not stale.exists()
+    assert (tmp_path / "frames" / "000000" / "views" / "02" / "rgb.png").stat().st_size > 100
+
+
+def test_frame_in_folder_but_not_in_index_is_recovered(reference, tmp_path):
+    import shutil
+
+    scenes.write_job(tmp_path, 2, **KW)
+    (tmp_path / "frames").mkdir()
+    shutil.copytree(reference / "frames" / "000001", tmp_path / "frames" / "000001")
+    s = job.render_job(str(tmp_path), progress=False)
+    assert s == {"rendered": 1, "failed": 0, "skipped": 1, "total": 2}
+    assert sorted(_index_ids(tmp_path)) == ["000000", "000001"]
+
+
+def test_failing_frame_is_logged_and_the_job_goes_on(tmp_path):
+    scenes.write_job(tmp_path, 3, bad=("000001",), **KW)
+    r = subprocess.run(_cmd(tmp_path), cwd=REPO, capture_output=True, text=True, timeout=120)
+    assert r.returncode == 1  # some frames failed
+    assert json.loads(r.stdout.strip().splitlines()[-1]) == {"rendered": 2, "failed": 1, "skipped": 0, "total": 3}
+    assert sorted(_index_ids(tmp_path)) == ["000000", "000002"]
+    errs = [json.loads(line) for line in open(tmp_path / "errors.jsonl")]
+    assert [e["id"] for e in errs] == ["000001"] and errs[0]["error"] and "Traceback" in errs[0]["traceback"]
+    assert not (tmp_path / "frames" / "000001").exists()
+    assert not (tmp_path / "frames" / ".tmp-000001").exists()
+
+
+def test_run_py_entry_renders_like_python_m(reference, tmp_path):
+    """blender -b -P render_jobs/run.py -- DIR: same code path, run here through the bpy module."""
+    scenes.write_job(tmp_path, 4, **KW)
+    run_py = os.path.join(REPO, "render_jobs", "run.py")
+    code = ("import runpy, sys; sys.argv = ['blender', '-b', '-P', sys.argv[1], '--', sys.argv[2], "
+            "'--no-progress', '--threads', '1', '--shard', '1/2']; runpy.run_path(sys.argv[3], run_name='__main__')")
+    r = subprocess.run([sys.executable, "-c", code, run_py, str(tmp_path), run_py], cwd=str(tmp_path),
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert sorted(_index_ids(tmp_path)) == ["000001", "000003"]
+    for fid in ("000001", "000003"):
+        a, b = reference / "frames" / fid, tmp_path / "frames" / fid
+        for rel in ("views/00/rgb.png", "views/02/depth.exr", "annotations.json", "meshes/hand.ply"):
+            assert filecmp.cmp(a / rel, b / rel, shallow=False), rel
+
+
+def test_bad_plan_and_shard_are_named_errors(tmp_path):
+    r = subprocess.run(_cmd(tmp_path), cwd=REPO, capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2 and "plan.json" in r.stderr and "not found" in r.stderr
+    scenes.write_job(tmp_path, 1, **KW)
+    r = subprocess.run(_cmd(tmp_path, "--shard", "2/2"), cwd=REPO, capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2 and "--shard" in r.stderr

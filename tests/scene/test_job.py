@@ -1,0 +1,103 @@
+"""Job TOML validation: every error names the file and the key."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from hoi_core.scene.job import JobError, load_job, parse_int_range
+
+REPO = Path(__file__).resolve().parents[2]
+MIN = '[job]\nframes = 3\nseed = 1\n'
+
+
+def _write(tmp_path, text, name="job.toml"):
+    p = tmp_path / name
+    p.write_text(text)
+    return p
+
+
+def test_shipped_jobs_are_valid():
+    demo = load_job(REPO / "render_jobs/jobs/demo.toml")
+    assert demo.frames <= 4 and demo.render["width"] <= 192 and 4 <= demo.settings.views <= 8
+    assert demo.render["samples"] <= 16
+    train = load_job(REPO / "render_jobs/jobs/train.toml")
+    assert train.frames >= 1000 and train.settings.views == 8 and train.settings.clutter == (0, 3)
+    assert set(train.test_categories) == {"mug", "box", "ball", "banana", "drill", "spray_bottle"}
+    assert not set(train.frame_settings("train").categories) & set(train.test_categories)
+    assert set(train.frame_settings("test").categories) == set(train.test_categories)
+
+
+def test_defaults_and_frame_derivations(tmp_path):
+    j = load_job(_write(tmp_path, MIN))
+    assert j.settings.views == 8 and j.settings.rig == "dexycb" and j.render["width"] == 256
+    assert j.settings.categories[:2] == ("bottle", "bowl")
+    seeds = [j.frame_seed(i) for i in range(100)]
+    assert len(set(seeds)) == 100 and seeds == [j.frame_seed(i) for i in range(100)]
+    splits = [j.frame_split(i) for i in range(2000)]
+    assert 0.75 < splits.count("train") / 2000 < 0.85 and splits.count("test") > 100
+    assert j.frame_id(12) == "000012"
+    j2 = load_job(_write(tmp_path, MIN.replace("seed = 1", "seed = 2"), "b.toml"))
+    assert j2.frame_seed(0) != j.frame_seed(0)
+
+
+@pytest.mark.parametrize("extra,key", [
+    ("", None),
+    ("[scene]\nclutter = [3, 1]\n", "[scene].clutter"),
+    ("[scene]\nclutter = -1\n", "[scene].clutter"),
+    ("[scene]\nclutter = \"lots\"\n", "[scene].clutter"),
+    ("[scene]\nrig = \"kinect\"\n", "[scene].rig"),
+    ("[scene]\nviews = 0\n", "[scene].views"),
+    ("[scene]\nview = 8\n", "[scene].view"),
+    ("[scene]\nheld_prob = 1.5\n", "[scene].held_prob"),
+    ("[scene]\ndistance = [0.5]\n", "[scene].distance"),
+    ("[scene]\nside = \"both\"\n", "[scene].side"),
+    ("[render]\nwidth = 0\n", "[render].width"),
+    ("[render]\nsamples = 1.5\n", "[render].samples"),
+    ("[render]\ndenoise = \"yes\"\n", "[render].denoise"),
+    ("[render]\ndevice = \"tpu\"\n", "[render].device"),
+    ("[objects]\ncategories = [\"spoon\"]\n", "[objects].categories"),
+    ("[objects]\ncategories = []\n", "[objects]"),
+    ("[objects]\nmeshes = [\"nope.obj\"]\n", "[objects].meshes"),
+    ("[objects]\nmesh_units = \"ft\"\n", "[objects].mesh_units"),
+    ("[splits]\ntrain = 0.5\n", "[splits]"),
+    ("[splits]\ntrain = 1.2\nval = -0.2\ntest = 0.0\n", "[splits].val"),
+    ("[splits]\ntest_categories = [\"obman\"]\n", "[splits].test_categories"),
+    ("[grasp]\ncandidates = 0\n", "[grasp].candidates"),
+    ("[grasp]\nfast = 1\n", "[grasp].fast"),
+    ("[cameras]\nn = 1\n", "[cameras]"),
+])
+def test_bad_values_name_file_and_key(tmp_path, extra, key):
+    p = _write(tmp_path, MIN + extra)
+    if key is None:
+        load_job(p)
+        return
+    with pytest.raises(JobError) as ei:
+        load_job(p)
+    msg = str(ei.value)
+    assert str(p) in msg and key in msg, msg
+
+
+def test_missing_required_and_unreadable(tmp_path):
+    with pytest.raises(JobError, match=r"\[job\]\.frames: missing"):
+        load_job(_write(tmp_path, "[job]\nseed = 1\n"))
+    with pytest.raises(JobError, match=r"\[job\]\.seed: missing"):
+        load_job(_write(tmp_path, "[job]\nframes = 1\n"))
+    with pytest.raises(JobError, match="not valid TOML"):
+        load_job(_write(tmp_path, "[job\nframes = 1\n"))
+    with pytest.raises(JobError, match="not found"):
+        load_job(tmp_path / "missing.toml")
+
+
+def test_mesh_paths_resolve_relative_to_the_job_file(tmp_path):
+    (tmp_path / "meshes").mkdir()
+    (tmp_path / "meshes" / "a.obj").write_text("v 0 0 0\n")
+    j = load_job(_write(tmp_path, MIN + '[objects]\ncategories = []\nmeshes = ["meshes/a.obj"]\n'))
+    assert j.settings.mesh_files == (str(tmp_path / "meshes" / "a.obj"),) and j.settings.categories == ()
+
+
+def test_int_range_parser():
+    assert parse_int_range("0..3") == (0, 3) and parse_int_range("2") == (2, 2)
+    for bad in ("3..1", "-1", "a..b", "1..2..3"):
+        with pytest.raises(Exception, match="expected|need"):
+            parse_int_range(bad, "--clutter")
