@@ -88,10 +88,11 @@ def run_mode(spec, d, gt: bool, quality: str, threads: int, out: str) -> list[fl
     times = []
     for i, (ob, cam) in enumerate(zip(built["cameras"], spec["cameras"])):
         t0 = time.perf_counter()
+        c0 = time.process_time()
         p = passes.render_view(built["scene"], ob, cam, os.path.join(out, f"r{i}.exr"), gt)
         arrays = writer.view_arrays(p, cam) if gt else {"rgb": writer.srgb_encode(p.rgb_linear)}
         writer.write_view(os.path.join(out, f"v{i:02d}"), arrays, cam)
-        times.append(time.perf_counter() - t0)
+        times.append((time.perf_counter() - t0, time.process_time() - c0))
     return times
 
 
@@ -102,6 +103,8 @@ def main() -> int:
     ap.add_argument("--views", type=int, default=8)
     ap.add_argument("--rounds", type=int, default=3)
     ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--memory-frames", type=int, default=30,
+                    help="frames of the memory check (build + 2 views at 64², 1 spp each); 0 skips it")
     ap.add_argument("--skip-high", action="store_true", help="skip the default-quality (HIGH) denoise rows")
     args = ap.parse_args()
 
@@ -122,21 +125,44 @@ def main() -> int:
             res[name].append(run_mode(spec, d, gt, q, args.threads, os.path.join(_TMP, f"o{r}")))
     print(f"\nrender throughput: {args.res}x{args.res}, Cycles CPU {args.spp} spp + OIDN, {args.views} views, "
           f"{args.threads} threads, {args.rounds} rounds (medians); bpy {bpy.app.version_string}")
-    print(f"{'mode':<26} {'s/view':>8} {'s/frame':>9} {'vs RGB only':>12}")
+    print("wall = elapsed seconds; cpu = process CPU seconds over all threads (robust to other load;\n"
+          f"on an idle machine wall ~ cpu / {args.threads}). load average now: {os.getloadavg()[0]:.1f}")
+    print(f"{'mode':<26} {'wall s/view':>11} {'wall s/frame':>12} {'cpu s/view':>10} {'vs RGB only (wall/cpu)':>24}")
     base = {}
     for name, gt, q in modes:
-        per_view = float(np.median([t for rr in res[name] for t in rr]))
-        per_frame = float(np.median([sum(rr) for rr in res[name]]))
-        key = q
+        per_view = float(np.median([t[0] for rr in res[name] for t in rr]))
+        per_frame = float(np.median([sum(t[0] for t in rr) for rr in res[name]]))
+        cpu_view = float(np.median([t[1] for rr in res[name] for t in rr]))
         if not gt:
-            base[key] = per_view
-        rel = f"{(per_view / base[key] - 1) * 100:+.1f} %" if gt and key in base else "-"
-        print(f"{name:<26} {per_view:8.3f} {per_frame:9.2f} {rel:>12}")
+            base[q] = (per_view, cpu_view)
+        rel = (f"{(per_view / base[q][0] - 1) * 100:+.1f} % / {(cpu_view / base[q][1] - 1) * 100:+.1f} %"
+               if gt and q in base else "-")
+        print(f"{name:<26} {per_view:11.3f} {per_frame:12.2f} {cpu_view:10.3f} {rel:>24}")
     print(f"max RSS {resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024:.0f} MB")
-    gt_v = float(np.median([t for rr in res["RGB + GT passes"] for t in rr]))
-    ok = gt_v <= 1.0 and gt_v <= 1.15 * base["FAST"]
+    gt_v = float(np.median([t[0] for rr in res["RGB + GT passes"] for t in rr]))
+    ok = gt_v <= 1.0 and gt_v <= 1.15 * base["FAST"][0]
     print(f"goal (<= 1.0 s/view with GT, GT overhead <= 15 %): {'met' if ok else 'NOT met'}")
+    if args.memory_frames:
+        memory_check(spec, d, args.memory_frames, args.threads)
     return 0
+
+
+def _rss_mb() -> float:
+    with open("/proc/self/statm") as f:
+        return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 2**20
+
+
+def memory_check(spec, d, n: int, threads: int) -> None:
+    """Resident memory over many frames in one process (reset to factory settings per frame)."""
+    small = dict(spec, cameras=[dict(c, width=64, height=64, K=S.intrinsics(64, 64, 50.0)) for c in spec["cameras"][:2]],
+                 render={"samples": 1, "denoise": False, "seed": 0})
+    rss = []
+    for k in range(n):
+        run_mode(small, d, True, "FAST", threads, os.path.join(_TMP, "mem"))
+        rss.append(_rss_mb())
+    marks = sorted({0, n // 2, n - 1})
+    print(f"memory over {n} frames (RSS MB after frame " + ", ".join(f"{m + 1}: {rss[m]:.0f}" for m in marks)
+          + f"); growth after frame {marks[0] + 1}: {rss[-1] - rss[0]:+.1f} MB")
 
 
 if __name__ == "__main__":

@@ -240,7 +240,7 @@ def build_light(i: int, li: dict):
     if li["type"] == "AREA":
         ld.size = max(size, 1e-4)
     elif li["type"] == "SUN":
-        ld.angle = size  # radians
+        ld.angle = math.radians(size)  # angular diameter, degrees in the spec (sample.py draws 0.5-5)
     else:
         ld.shadow_soft_size = size  # radius, metres
     ob = bpy.data.objects.new(f"light_{i:02d}", ld)

@@ -114,6 +114,7 @@ def set_denoise(scene, enabled: bool, quality: str = "FAST", prefilter: str = "N
 
 
 _GPU_BACKENDS = ("OPTIX", "CUDA", "HIP", "ONEAPI", "METAL")
+_detected: list = []  # [backend or None] once probed (factory resets forget the preferences)
 
 
 def select_device(scene, device: str = "auto") -> str:
@@ -134,7 +135,8 @@ def select_device(scene, device: str = "auto") -> str:
     except (KeyError, AttributeError):
         prefs = None
     if prefs is not None:
-        for backend in _GPU_BACKENDS:
+        backends = _GPU_BACKENDS if not _detected else ([_detected[0]] if _detected[0] else [])
+        for backend in backends:
             try:
                 prefs.compute_device_type = backend
             except (TypeError, ValueError):
@@ -150,7 +152,9 @@ def select_device(scene, device: str = "auto") -> str:
                 scene.cycles.device = "GPU"
                 if hasattr(scene.cycles, "denoising_use_gpu"):
                     scene.cycles.denoising_use_gpu = True
+                _detected[:] = [backend]
                 return f"GPU:{backend}"
+        _detected[:] = [None]
         prefs.compute_device_type = "NONE"
     if device == "gpu":
         raise RuntimeError("--device gpu: Cycles found no GPU (OPTIX/CUDA/HIP/ONEAPI/METAL)")

@@ -220,6 +220,11 @@ def render_job(root: str, shard: tuple[int, int] = (0, 1), device: str = "auto",
     todo = [fr for fr in mine if fr["id"] not in done]
     if limit is not None:
         todo = todo[:limit]
+    if device == "gpu" and todo:  # fail once, early, rather than once per frame
+        try:
+            compat.select_device(compat.reset_scene(), "gpu")
+        except RuntimeError as e:
+            raise JobError(str(e)) from None
     bar = Progress(len(todo), len(done), progress, f"render {i}/{n}")
     rendered = failed = 0
     try:

@@ -65,7 +65,7 @@ def write_ply(path: str, vertices: np.ndarray, faces: np.ndarray) -> None:
 
 
 def _atomic_bytes(path: str, data: bytes) -> None:
-    tmp = path + ".tmp"
+    tmp = f"{path}.{os.getpid()}.tmp"  # per process: parallel shards may write the same shared file
     with open(tmp, "wb") as f:
         f.write(data)
     os.replace(tmp, path)

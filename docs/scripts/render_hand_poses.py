@@ -2,8 +2,9 @@
 
     BLENDER_USER_RESOURCES=$PWD/.tmp/blender_user .venv/bin/python docs/scripts/render_hand_poses.py
 
-Writes docs/img/hand_poses.png (each preset from the back and from the palm side) and
-docs/img/hand_shapes.png (betas). Uses only numpy_hand (no torch), like the add-on.
+Writes docs/img/hand_poses_{0,1}.png (each preset from the back, the palm and the side),
+docs/img/hand_shapes.png (betas), with numpy_hand only (no torch), like the add-on; and
+docs/img/hand_field_fit.png (G-HOP skeletal field -> pose round trip; this part uses torch).
 """
 from __future__ import annotations
 
@@ -121,5 +122,49 @@ def main():
         grid(rows, labels, img / "hand_shapes.png")
 
 
+def field_fit_figure(path, n=3, seed=4, res=32):
+    """Random poses in the limits -> skeletal field -> fitted pose; skeletons drawn in xy."""
+    import torch
+
+    from hoi_core.geometry.grid import hand_grid
+    from hoi_core.hand import HandModel, limits
+    from hoi_core.hand.skeletal import field_joints, fit_pose_to_field, skeletal_field
+    m = HandModel.builtin()
+    g = hand_grid(res)
+    hp = torch.tensor(limits.sample_pose(np.random.default_rng(seed), n), dtype=torch.float32)
+    out = m(hand_pose=hp)
+    F = skeletal_field(field_joints(m, out), g)
+    fit = fit_pose_to_field(F, g, m)
+    gt = out.joints.double().numpy()
+    fj = fit.joints.numpy()
+    err = np.linalg.norm(gt - fj, axis=-1).max(1) * 1e3
+    S = 300
+    panel = Image.new("RGB", (S * n, S + 20), "white")
+    dr = ImageDraw.Draw(panel)
+    lo = np.asarray(g.lower)
+    bones = [(0, 1), (1, 2), (2, 3), (3, 4)] + [(0, 5 + 4 * f) for f in range(4)] + \
+        [(5 + 4 * f + k, 6 + 4 * f + k) for f in range(4) for k in range(3)]
+    for i in range(n):
+        # background: nearest-joint distance (sqrt of the min over channels) on the xy slice
+        # through the wrist, as grey levels
+        kz = int(np.clip(round((0.0 - g.origin[2]) / g.voxel), 0, res - 1))
+        d = np.sqrt(F[i, :, :, :, kz].min(0).values.detach().numpy())
+        im = Image.fromarray((255 * (1 - np.clip(d / 0.08, 0, 1)) ** 2).astype(np.uint8).T[::-1])
+        panel.paste(im.resize((S, S), Image.NEAREST).convert("RGB"), (i * S, 20))
+
+        def px(p):
+            u = (p[0] - lo[0]) / g.side * S + i * S
+            v = S - (p[1] - lo[1]) / g.side * S + 20
+            return u, v
+        for jt, col, w in ((gt[i], (0, 160, 0), 5), (fj[i], (220, 0, 0), 2)):
+            for a, b in bones:
+                dr.line([px(jt[a]), px(jt[b])], fill=col, width=w)
+        dr.text((i * S + 6, 4), f"pose {i}: max joint error {err[i]:.2f} mm", fill=(0, 0, 0))
+    panel = panel.quantize(colors=64)
+    panel.save(path, optimize=True)
+    print(f"wrote {path} ({path.stat().st_size / 1024:.0f} KB); max errors mm: {np.round(err, 3)}")
+
+
 if __name__ == "__main__":
     main()
+    field_fit_figure(ROOT / "docs" / "img" / "hand_field_fit.png")

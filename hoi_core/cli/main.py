@@ -18,11 +18,14 @@ from hoi_core.errors import HoiError
 
 # One line per command module; add yours here.
 COMMAND_MODULES = [
+    "hoi_core.cli.hand",
     "hoi_core.cli.scene",
     "hoi_core.cli.plan",
     "hoi_core.cli.doctor",
+    "hoi_core.cli.demo",
     "hoi_core.cli.result",
     "hoi_core.cli.objects",
+    "hoi_core.cli.grasp",
     "hoi_core.cli.eval",
     "hoi_core.cli.dataset_sdf",
     "hoi_core.cli.render",

@@ -367,26 +367,30 @@ class _Faces:
             if len(active) == 0:
                 break
             _, feat = self.sqdist(p[active], fid[active], feature=True)
-            cand = [nb[fid[active]]]
-            vert = np.where(feat == 1, self.f[fid[active], 0],
-                            np.where(feat == 2, self.f[fid[active], 1],
-                                     np.where(feat == 3, self.f[fid[active], 2], -1)))
-            isv = vert >= 0
-            rc = np.full((len(active), ring.shape[1]), -1, dtype=np.int64)
-            rc[isv] = ring[vert[isv]]
-            cand = np.concatenate([cand[0], rc], axis=1)
+            fa = fid[active]
             improved = np.zeros(len(active), dtype=bool)
-            for col in range(cand.shape[1]):
-                cf = cand[:, col]
-                t = np.nonzero((cf >= 0) & (cf != fid[active]))[0]
+            # closest point on an edge: try the face across that edge
+            ise = feat >= 4
+            rows = np.nonzero(ise)[0]
+            cands = [(rows, nb[fa[rows], feat[rows].astype(np.int64) - 4])]
+            # closest point at a vertex: try every face of its one-ring
+            isv = (feat >= 1) & (feat <= 3)
+            vrows = np.nonzero(isv)[0]
+            if len(vrows):
+                vert = self.f[fa[vrows], feat[vrows].astype(np.int64) - 1]
+                rv = ring[vert]
+                for col in range(rv.shape[1]):
+                    cands.append((vrows, rv[:, col]))
+            for r, cf in cands:
+                t = np.nonzero((cf >= 0) & (cf != fid[active[r]]))[0]
                 if len(t) == 0:
                     continue
-                nd = self.sqdist(p[active[t]], cf[t])
-                b = nd < d2[active[t]] * (1 - 1e-12)
-                tb = active[t[b]]
-                d2[tb] = nd[b]
-                fid[tb] = cf[t[b]]
-                improved[t[b]] = True
+                gi = active[r[t]]
+                nd = self.sqdist(p[gi], cf[t])
+                bt = nd < d2[gi] * (1 - 1e-12)
+                d2[gi[bt]] = nd[bt]
+                fid[gi[bt]] = cf[t[bt]]
+                improved[r[t[bt]]] = True
             active = active[improved]
         return fid, d2
 
@@ -553,7 +557,7 @@ def mesh_to_tsdf(vertices, faces, grid: GridSpec, trunc: float = DEFAULT_TRUNC, 
                             cd2[tb] = nd2[better]
                             cface[tb] = nf[test][better]
                     fmap[ckey] = cface
-                near_band = np.nonzero(cd2 < trunc * trunc)[0]
+                near_band = np.nonzero(cd2 < (trunc + 2 * h) ** 2)[0]
                 if walk and len(near_band):
                     wf, wd = F.walk(Pc[near_band], cface[near_band], cd2[near_band])
                     cface[near_band], cd2[near_band] = wf, wd

@@ -119,7 +119,50 @@ class HandModel(nn.Module):
         if self.posedirs is not None:
             eye = torch.eye(3, dtype=R.dtype, device=R.device)
             v = v + ((R[:, 1:] - eye).reshape(B, 135) @ self.posedirs).view(B, V, 3)
-        # forward kinematics, one tree level at a time
+        Rg_t, tg_t = self._fk(R, J)  # forward kinematics, one tree level at a time
+        t_rest = tg_t - (Rg_t @ J[..., None])[..., 0]
+        # linear blend skinning: one (V,16) x (B,16,12) product blends all joint transforms,
+        # then one batched 3x3 product per vertex (no 4x4 homogeneous matrices)
+        A = torch.cat([Rg_t, t_rest[..., None]], -1).reshape(B, 16, 12)
+        T = (self.weights @ A).view(B, V, 3, 4)
+        verts = (T[..., :3] @ v[..., None])[..., 0] + T[..., 3] + tr[:, None]
+        joints16 = tg_t + tr[:, None]
+        joints = torch.cat([joints16, verts[:, self.tips]], 1)[:, self._kp.to(verts.device)]
+        transforms = torch.zeros(B, 16, 4, 4, dtype=v.dtype, device=v.device)
+        transforms[:, :, :3, :3] = Rg_t
+        transforms[:, :, :3, 3] = t_rest + tr[:, None]
+        transforms[:, :, 3, 3] = 1.0
+        return HandOutput(verts, joints, joints16, transforms, full)
+
+    def keypoints(self, hand_pose, betas=None):
+        """(B,16,3) joints and (B,21,3) keypoints without skinning the whole mesh (zero root pose).
+
+        Skins only the five fingertip vertices; used by fitting loops (same values as forward()).
+        """
+        B = hand_pose.shape[0]
+        dt = self.template.dtype
+        be = torch.zeros(B, N_BETAS, dtype=dt, device=hand_pose.device) if betas is None else betas
+        J = self.joints_template + (be @ self.joint_shapedirs).view(B, 16, 3)
+        tips = torch.as_tensor(self.tips, device=hand_pose.device)
+        V = self.num_vertices
+        idx = (tips[:, None] * 3 + torch.arange(3, device=tips.device)).reshape(-1)
+        v = self.template[tips] + (be @ self.shapedirs[:, idx]).view(B, 5, 3)
+        full = torch.cat([torch.zeros(B, 3, dtype=dt, device=hand_pose.device), hand_pose], 1)
+        R = rodrigues(full.view(B, 16, 3))
+        if self.posedirs is not None:
+            eye = torch.eye(3, dtype=R.dtype, device=R.device)
+            v = v + ((R[:, 1:] - eye).reshape(B, 135) @ self.posedirs[:, idx]).view(B, 5, 3)
+        Rg_t, tg_t = self._fk(R, J)
+        t_rest = tg_t - (Rg_t @ J[..., None])[..., 0]
+        w = self.weights[tips]                                     # (5,16)
+        Rv = torch.einsum("tj,bjik->btik", w, Rg_t)
+        tv = torch.einsum("tj,bji->bti", w, t_rest)
+        vt = (Rv @ v[..., None])[..., 0] + tv
+        del V
+        return tg_t, torch.cat([tg_t, vt], 1)[:, self._kp.to(vt.device)]
+
+    def _fk(self, R, J):
+        B = R.shape[0]
         rel = J.clone()
         rel[:, 1:] = J[:, 1:] - J[:, self.parents[1:]]
         Rg_t = R.new_empty(B, 16, 3, 3)
@@ -130,20 +173,7 @@ class HandModel(nn.Module):
             Rp = Rg_t[:, p]
             Rg_t[:, lvl] = Rp @ R[:, lvl]
             tg_t[:, lvl] = tg_t[:, p] + (Rp @ rel[:, lvl, :, None])[..., 0]
-        t_rest = tg_t - (Rg_t @ J[..., None])[..., 0]
-        # linear blend skinning: one (B,12,16) x (16,V) product blends all joint transforms
-        A = torch.cat([Rg_t, t_rest[..., None]], -1).reshape(B, 16, 12)
-        T = (A.transpose(1, 2) @ self.weights.T).view(B, 3, 4, V)
-        vt = v.transpose(1, 2)  # (B,3,V)
-        verts = (T[:, :, 0] * vt[:, None, 0] + T[:, :, 1] * vt[:, None, 1]
-                 + T[:, :, 2] * vt[:, None, 2] + T[:, :, 3]).transpose(1, 2) + tr[:, None]
-        joints16 = tg_t + tr[:, None]
-        joints = torch.cat([joints16, verts[:, self.tips]], 1)[:, self._kp.to(verts.device)]
-        transforms = torch.zeros(B, 16, 4, 4, dtype=v.dtype, device=v.device)
-        transforms[:, :, :3, :3] = Rg_t
-        transforms[:, :, :3, 3] = t_rest + tr[:, None]
-        transforms[:, :, 3, 3] = 1.0
-        return HandOutput(verts, joints, joints16, transforms, full)
+        return Rg_t, tg_t
 
     def rest_joints(self, betas=None) -> torch.Tensor:
         """(B,16,3) rest-pose joints for ``betas`` (B,10) (None: zeros, B=1)."""

@@ -35,6 +35,20 @@ TIP_ORDER = ("thumb", "index", "middle", "ring", "pinky")  # order of the `tips`
 KEYPOINTS_FROM_JOINTS_AND_TIPS = np.array(
     [0, 13, 14, 15, 16, 1, 2, 3, 17, 4, 5, 6, 18, 10, 11, 12, 19, 7, 8, 9, 20], dtype=np.int64)
 
+# other 21-keypoint orders, as indices into ours: other = ours[ORDER]
+KEYPOINT_ORDERS = {
+    "manopth": np.arange(21), "openpose": np.arange(21), "dexycb": np.arange(21),
+    "ho3d": np.array([0, 5, 6, 7, 9, 10, 11, 17, 18, 19, 13, 14, 15, 1, 2, 3, 4, 8, 12, 16, 20]),
+}
+
+
+def reorder_keypoints(kp, order: str):
+    """(...,21,3) keypoints in our (manopth) order -> ``order`` (see KEYPOINT_ORDERS)."""
+    if order not in KEYPOINT_ORDERS:
+        raise ValueError(f"unknown keypoint order {order!r}; known: {', '.join(KEYPOINT_ORDERS)}")
+    return kp[..., KEYPOINT_ORDERS[order], :]
+
+
 FINGERS = {  # finger -> its three joints (MANO indices), proximal to distal
     "index": (1, 2, 3), "middle": (4, 5, 6), "pinky": (7, 8, 9), "ring": (10, 11, 12),
     "thumb": (13, 14, 15),

@@ -259,6 +259,7 @@ def plot_multiview(rows, path: Path, aligns, fusions):
                                 label=f"{fusion} {COLUMN_NAMES[c].split('_')[-1]}")
             ax.set_title(f"({'ab'[pi]}) {part} reconstruction — align {align}")
             ax.set_xlabel("number of views")
+            ax.set_xticks(sorted({r["views"] for r in rows}))
             ax.set_ylabel("F-score")
             ax.grid(alpha=0.3)
             ax.legend(fontsize=7)

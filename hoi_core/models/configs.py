@@ -14,7 +14,7 @@ Configs are plain dataclasses that round-trip through JSON (stored inside every 
 from __future__ import annotations
 
 import dataclasses
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 from hoi_core.errors import InputError
 

@@ -44,6 +44,9 @@
     fast = true                # fast grasp synthesis settings
     candidates = 4             # grasps synthesised per object (the best is used)
     attempts = 3               # objects tried per frame before the frame counts as failed
+    require_goals = false      # only grasps meeting every quality goal (penetration <= 2 mm,
+                               # >= 3 contact regions, distance <= 5 mm, sim displacement <= 2 cm);
+                               # false: the best grasp passing a relaxed gate (<= 5 mm, >= 2 regions)
 """
 from __future__ import annotations
 
@@ -68,7 +71,7 @@ _SCHEMA = {
     "objects": {"categories": "strlist", "meshes": "strlist", "distractors": "strlist",
                 "mesh_units": str, "mesh_scale_to": float},
     "splits": {"train": float, "val": float, "test": float, "test_categories": "strlist"},
-    "grasp": {"fast": bool, "candidates": int, "attempts": int},
+    "grasp": {"fast": bool, "candidates": int, "attempts": int, "require_goals": bool},
 }
 _REQUIRED = {"job": ("frames", "seed")}
 
@@ -317,7 +320,8 @@ def parse_job(raw: dict, path: str = "<job>") -> Job:
             distractor_categories=dcats, side=side, held_prob=s.get("held_prob", 0.5), lift=lift,
             table=s.get("table", True), world_image_prob=s.get("world_image_prob", 0.3),
             samples=samples, denoise=render["denoise"], grasp_fast=g.get("fast", True),
-            grasp_candidates=candidates, attempts=attempts)
+            grasp_candidates=candidates, grasp_require_goals=g.get("require_goals", False),
+            attempts=attempts)
     except InputError as e:
         raise JobError(f"{path}: {e}") from None
     return Job(path=path, name=j.get("name", os.path.splitext(os.path.basename(path))[0]),

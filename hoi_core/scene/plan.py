@@ -28,7 +28,7 @@ import time
 import traceback
 from dataclasses import dataclass, field
 
-from hoi_core.errors import HoiError, InputError
+from hoi_core.errors import InputError
 from hoi_core.scene import spec as S
 
 log = logging.getLogger("hoi.plan")
@@ -304,4 +304,4 @@ def plan_job(job_path, out_dir, shard=None, progress: bool = False, limit: int |
 
 
 __all__ = ["plan_job", "plan_frame", "parse_shard", "shard_frames", "read_plan", "write_plan_index",
-           "export_textures", "frame_is_planned", "PlanReport", "HoiError"]
+           "export_textures", "frame_is_planned", "PlanReport"]

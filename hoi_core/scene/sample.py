@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import math
 import os
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, fields
 
 import numpy as np
 
@@ -348,6 +348,7 @@ class SceneSettings:
     denoise: bool = True
     grasp_fast: bool = True
     grasp_candidates: int = 4
+    grasp_require_goals: bool = False  # only grasps meeting every quality goal (else a relaxed gate)
     attempts: int = 3  # objects tried before giving up on a frame
 
     def __post_init__(self):
@@ -408,15 +409,42 @@ def _hand_model(side: str):
     return _HAND_CACHE[side]
 
 
-def _grasp(obj, side: str, rng: np.random.Generator, settings: SceneSettings):
-    """Best grasp of ``obj`` (hand parameters in the object frame) and its quality dict."""
+#: The least a grasp must achieve to be used when ``require_goals`` is off: touching the object
+#: (min distance <= 5 mm) with at least 2 contact regions and at most 5 mm penetration.
+RELAXED_GRASP_GATE = {"max_penetration_mm": 5.0, "n_contact_regions": 2, "min_distance_mm": 5.0}
+
+
+def grasp_acceptable(q: dict, require_goals: bool) -> bool:
+    """Whether a grasp with quality ``q`` may be used in a scene."""
+    if require_goals:
+        return bool(q.get("passes_goals", False))
+    g = RELAXED_GRASP_GATE
+    try:
+        return (q["max_penetration_mm"] <= g["max_penetration_mm"]
+                and q["n_contact_regions"] >= g["n_contact_regions"]
+                and q["min_distance_mm"] <= g["min_distance_mm"])
+    except KeyError:
+        return False
+
+
+def _grasp(obj, side: str, rng: np.random.Generator, settings: "SceneSettings"):
+    """The best usable grasp of ``obj`` (hand parameters in the object frame): the first ranked
+    grasp that passes the quality goals, else (unless ``require_goals``) the first one that passes
+    :data:`RELAXED_GRASP_GATE`; ``None`` when there is none."""
     from hoi_core.grasp import synthesize_grasps
 
-    grasps = synthesize_grasps(obj, n=settings.grasp_candidates, rng=rng, side=side,
-                               fast=settings.grasp_fast)
-    if not grasps:
+    grasps = synthesize_grasps(obj, n=settings.grasp_candidates, rng=rng, hand_model=_hand_model(side),
+                               side=side, fast=settings.grasp_fast)
+    for g in grasps:
+        if _grasp_quality(g).get("passes_goals"):
+            return g
+    if settings.grasp_require_goals:
         return None
-    return grasps[0]
+    for g in grasps:
+        if grasp_acceptable(_grasp_quality(g), False):
+            return g
+    _grasp.last_rejected = _grasp_quality(grasps[0]) if grasps else {}
+    return None
 
 
 def _grasp_params(g) -> dict:
@@ -500,7 +528,10 @@ def compose_scene(seed: int, settings: SceneSettings | None = None, out_dir: str
         if g is not None:
             obj, grasp = cand, g
             break
-        failures.append(f"{cand.id}: no grasp")
+        q = getattr(_grasp, "last_rejected", {}) or {}
+        figs = ", ".join(f"{k}={q[k]:.3g}" for k in ("max_penetration_mm", "n_contact_regions", "min_distance_mm")
+                         if isinstance(q.get(k), (int, float)))
+        failures.append(f"{cand.id}: no usable grasp" + (f" (best: {figs})" if figs else ""))
     if grasp is None:
         raise SceneError(f"no grasp found after {st.attempts} object(s): {'; '.join(failures)}")
 
@@ -579,7 +610,7 @@ def compose_scene(seed: int, settings: SceneSettings | None = None, out_dir: str
     meta = {"placement": "held" if held else "resting", "clutter_requested": n_clutter,
             "clutter_unplaced": missed, "object_source": obj.source, "object_split": obj.split,
             "grasp_quality": _grasp_quality(grasp), "grasp_attempts": len(failures) + 1,
-            "hand_params_frame": "world"}
+            "hand_params_frame": "world", "grasp_rank": int(getattr(grasp, "rank", 0))}
     if split is not None:
         meta["split"] = split
     spec = {

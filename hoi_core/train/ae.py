@@ -8,6 +8,7 @@ continues from them bit-for-bit in the sampling order.
 """
 from __future__ import annotations
 
+import copy
 import time
 from pathlib import Path
 
@@ -33,6 +34,7 @@ def train_ae(dataset, part: str, out, preset: str = "cpu", steps: int = 2000, ba
         raise InputError("--steps and --batch must be positive")
     run = common.prepare_run(out, resume)
     dev = common.resolve_device(device)
+    torch.manual_seed(seed)
     if resume:
         from hoi_core.models.checkpoint import load_checkpoint
         meta, tensors = load_checkpoint(run / common.MODEL, kind="pvqvae")
@@ -49,7 +51,7 @@ def train_ae(dataset, part: str, out, preset: str = "cpu", steps: int = 2000, ba
     torch.manual_seed(seed)
     step = 0
     if resume:
-        st = common.load_train_state(run / common.STATE, opt, rng, gen)
+        st = common.load_train_state(run / common.STATE, opt, rng, gen, model)
         step = st["step"]
         order = list(st["extra"]["order"])
         pos = int(st["extra"]["pos"])
@@ -61,14 +63,15 @@ def train_ae(dataset, part: str, out, preset: str = "cpu", steps: int = 2000, ba
     t_start = time.perf_counter()
 
     def save(step_now: int):
-        model.canonicalise_empty_code()
-        model.to("cpu")
-        model.save(run / common.MODEL, info={**info, "step": step_now,
-                                              "n_restarts": int(model.quantizer.n_restarts),
-                                              "train_s": round(time.perf_counter() - t_start, 1)})
-        model.to(dev)
+        # the saved copy has its empty-space code at index 0; the training model (and Adam's
+        # per-row state) is left as it is
+        snap = copy.deepcopy(model).to("cpu")
+        snap.canonicalise_empty_code()
+        snap.save(run / common.MODEL, info={**info, "step": step_now,
+                                             "n_restarts": int(model.quantizer.n_restarts),
+                                             "train_s": round(time.perf_counter() - t_start, 1)})
         common.save_train_state(run / common.STATE, step_now, opt, rng, gen,
-                                {"order": [int(i) for i in order], "pos": pos, "part": part})
+                                {"order": [int(i) for i in order], "pos": pos, "part": part}, model)
 
     while step < steps:
         idx = []

@@ -3,7 +3,7 @@
 A run folder ``RUN/`` holds::
 
     model.safetensors        the latest model checkpoint (usable for inference at any time)
-    train_state.safetensors  optimizer tensors + torch RNG state; its metadata holds the step, the numpy
+    train_state.safetensors  optimizer tensors, the exact training model (``model.*``), torch RNG state; its metadata holds the step, the numpy
                              generator state, the optimizer's JSON fields and the command's arguments
     log.jsonl                one JSON line per logged step
 
@@ -46,12 +46,16 @@ def resolve_device(name: str):
     return torch.device(name)
 
 
-def save_train_state(path, step: int, optimizer, rng: np.random.Generator, torch_gen, extra: dict) -> None:
+def save_train_state(path, step: int, optimizer, rng: np.random.Generator, torch_gen, extra: dict,
+                     model=None) -> None:
+    """Optimizer, RNGs and (``model``) the exact training model tensors under ``model.*``."""
     import torch
     from hoi_core.models.checkpoint import atomic_save_tensors
 
     sd = optimizer.state_dict()
     tensors = {"torch_rng": torch_gen.get_state()}
+    if model is not None:
+        tensors.update({f"model.{k}": v for k, v in model.state_dict().items()})
     plain_state = {}
     for pid, st in sd["state"].items():
         for k, v in st.items():
@@ -64,7 +68,7 @@ def save_train_state(path, step: int, optimizer, rng: np.random.Generator, torch
     atomic_save_tensors(tensors, path, metadata={"hoi_train_state": json.dumps(meta)})
 
 
-def load_train_state(path, optimizer, rng: np.random.Generator, torch_gen) -> dict:
+def load_train_state(path, optimizer, rng: np.random.Generator, torch_gen, model=None) -> dict:
     import torch
     from safetensors import safe_open
     from safetensors.torch import load_file
@@ -75,6 +79,10 @@ def load_train_state(path, optimizer, rng: np.random.Generator, torch_gen) -> di
         tensors = load_file(str(path))
     except Exception as e:
         raise InputError(f"{path}: unreadable training state ({e})") from None
+    if model is not None:
+        sd = {k[6:]: v for k, v in tensors.items() if k.startswith("model.")}
+        if sd:
+            model.load_state_dict(sd, strict=True)
     state: dict = {}
     for k, v in tensors.items():
         if k.startswith("opt."):

@@ -11,6 +11,7 @@ The checkpoint embeds both autoencoders, so ``hoi reconstruct`` needs only the S
 """
 from __future__ import annotations
 
+import copy
 import time
 from pathlib import Path
 
@@ -61,6 +62,7 @@ def train_svho(dataset, ae_hand, ae_object, out, preset: str = "cpu", steps: int
         raise InputError("--steps and --batch must be positive")
     run = common.prepare_run(out, resume)
     dev = common.resolve_device(device)
+    torch.manual_seed(seed)
     if resume:
         model, meta = SVHO.load(run / common.MODEL)
         info0 = meta.get("info", {})
@@ -102,7 +104,7 @@ def train_svho(dataset, ae_hand, ae_object, out, preset: str = "cpu", steps: int
     torch.manual_seed(seed)
     step, order, pos = 0, [], 0
     if resume:
-        st = common.load_train_state(run / common.STATE, opt, rng, gen)
+        st = common.load_train_state(run / common.STATE, opt, rng, gen, model)
         step, order, pos = st["step"], list(st["extra"]["order"]), int(st["extra"]["pos"])
     prog = common.Progress(run, steps, step, batch, log_every, quiet)
     info = {"dataset": str(Path(dataset).resolve()), "split": split, "n_frames": len(frames),
@@ -111,12 +113,10 @@ def train_svho(dataset, ae_hand, ae_object, out, preset: str = "cpu", steps: int
     t_start = time.perf_counter()
 
     def save(step_now: int):
-        model.to("cpu")
-        model.save(run / common.MODEL, info={**info, "step": step_now,
-                                              "train_s": round(time.perf_counter() - t_start, 1)})
-        model.to(dev)
+        copy.deepcopy(model).to("cpu").save(run / common.MODEL, info={
+            **info, "step": step_now, "train_s": round(time.perf_counter() - t_start, 1)})
         common.save_train_state(run / common.STATE, step_now, opt, rng, gen,
-                                {"order": [int(i) for i in order], "pos": pos})
+                                {"order": [int(i) for i in order], "pos": pos}, model)
 
     while step < steps:
         items = []

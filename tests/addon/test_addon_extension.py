@@ -19,7 +19,8 @@ def test_zip_builds_validates_installs(build_tool, tmp_path, result_dir):
     assert not any(n.startswith("_vendor/hoi_core/hand/model.py") for n in names)
     out, _ = result_dir
     code = f"""
-import addon_utils, bpy
+import bpy
+import addon_utils
 bpy.ops.wm.read_factory_settings(use_empty=True)
 r = bpy.ops.extensions.package_install_files(filepath={str(zip_path)!r}, repo="user_default",
                                              enable_on_install=True)

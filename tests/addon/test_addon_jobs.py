@@ -81,8 +81,10 @@ def test_render_planned_folder_and_import(registered, tmp_path):
     s.mode, s.planned_dir, s.import_first = "PLANNED", str(planned), True
     assert bpy.ops.hoi.render_dataset() == {"FINISHED"}
     assert (planned / "frames" / "000000" / "views" / "01" / "rgb.png").is_file()
-    coll = bpy.data.collections["HOI 000000"]
+    coll = bpy.data.collections["HOI example"]  # the SceneSpec's id
+    assert coll["hoi_source"] == "ground-truth"
     assert len([o for o in coll.all_objects if o.type == "CAMERA"]) == 2
+    assert [o for o in coll.all_objects if o.type == "ARMATURE"]  # rigged from the stored joints
     st = bpy.context.window_manager.hoi_job
     assert not st.running and st.progress == pytest.approx(1.0)
 

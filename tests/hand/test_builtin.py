@@ -226,3 +226,15 @@ def test_cuda_if_available(right):
     out = m(hand_pose=torch.tensor(poses.PRESETS["fist"][None], dtype=torch.float32).cuda())
     ref = HandModel.builtin()(hand_pose=torch.tensor(poses.PRESETS["fist"][None], dtype=torch.float32))
     torch.testing.assert_close(out.vertices.cpu(), ref.vertices, atol=1e-5, rtol=0)
+
+
+def test_numpy_path_imports_no_torch_scipy_trimesh():
+    import subprocess
+    import sys
+    code = ("import sys; from hoi_core.hand import numpy_hand, poses, limits; "
+            "v, j = numpy_hand.forward_numpy(numpy_hand.builtin_arrays('left'), "
+            "hand_pose=poses.PRESETS['fist']); "
+            "bad = [m for m in ('torch', 'scipy', 'trimesh', 'bpy') if m in sys.modules]; "
+            "print(bad); assert not bad, bad")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr + r.stdout

@@ -172,3 +172,23 @@ def test_bad_files(tmp_path):
     short.write_bytes(pickle.dumps({"v_template": np.zeros((5, 3))}, protocol=2))
     with pytest.raises(MANOFormatError, match="missing 'shapedirs'"):
         load_mano_arrays(short)
+
+
+def test_mano_hand_frame(fixture):
+    """wTh maps the h-frame hand to the posed world hand; mTh is a rigid rest frame."""
+    from hoi_core.hand import frames
+    from hoi_core.hand.skeleton import reorder_keypoints
+    p = fixture[0]
+    m = HandModel.from_mano(p, dtype=torch.float64)
+    rng = np.random.default_rng(6)
+    go, tr = torch.tensor(rng.normal(size=(1, 3))), torch.tensor(rng.normal(size=(1, 3)))
+    hp = torch.tensor(limits.sample_pose(rng, 1))
+    world = m(go, hp, None, tr).vertices
+    h = frames.transform_points(frames.inverse(frames.mTh(m)), m(None, hp).vertices)
+    torch.testing.assert_close(frames.transform_points(frames.wTh(m, go, None, tr), h), world,
+                               atol=1e-10, rtol=0)
+    M = frames.mTh(m)[0, :3, :3].numpy()
+    np.testing.assert_allclose(M.T @ M, np.eye(3), atol=1e-12)
+    j = m().joints[0].numpy()
+    ho3d = reorder_keypoints(j, "ho3d")
+    np.testing.assert_allclose(ho3d[:16], m().joints16[0].numpy())

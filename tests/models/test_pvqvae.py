@@ -119,7 +119,6 @@ def _overfit(m: PVQVAE, tsdf: torch.Tensor, steps: int, seed: int = 0):
 
 @pytest.fixture(scope="module")
 def overfit_model():
-    torch.set_num_threads(2)
     m = PVQVAE("tiny")
     tsdf = sphere_tsdf(m.cfg.res)
     losses = _overfit(m, tsdf, 150)

@@ -145,3 +145,48 @@ def test_bad_plan_and_shard_are_named_errors(tmp_path):
     scenes.write_job(tmp_path, 1, **KW)
     r = subprocess.run(_cmd(tmp_path, "--shard", "2/2"), cwd=REPO, capture_output=True, text=True, timeout=60)
     assert r.returncode == 2 and "--shard" in r.stderr
+
+
+def test_renders_with_only_bpy_numpy_and_the_standard_library(reference, tmp_path):
+    """A stock Blender has no torch/trimesh/scipy/skimage/PIL/OpenEXR/tqdm: block them all."""
+    from hoi_core.data import format as fmt
+    from hoi_core.scene import spec as S
+
+    scenes.write_job(tmp_path, 2, **KW)
+    job.ensure_textures(S.load(tmp_path / "plan" / "000000" / "scene.json"), fmt.textures_dir(tmp_path))
+    blocked = ["torch", "trimesh", "scipy", "skimage", "PIL", "OpenEXR", "tqdm", "pytest"]
+    code = ("import sys\n"
+            f"for m in {blocked!r}: sys.modules[m] = None\n"
+            "from render_jobs.job import main\n"
+            "rc = main([sys.argv[1], '--threads', '1'])\n"
+            f"leaked = [m for m in {blocked!r} if sys.modules.get(m) is not None]\n"
+            "assert not leaked, leaked\n"
+            "sys.exit(rc)\n")
+    r = subprocess.run([sys.executable, "-c", code, str(tmp_path)], cwd=REPO, capture_output=True, text=True,
+                       timeout=120)
+    assert r.returncode == 0, r.stderr[-3000:]
+    assert "frames/s" in r.stderr and "ETA" in r.stderr  # the fallback progress line
+    for fid in ("000000", "000001"):
+        for rel in ("views/01/rgb.png", "views/01/mask.png", "views/01/normal.exr", "annotations.json"):
+            assert filecmp.cmp(reference / "frames" / fid / rel, tmp_path / "frames" / fid / rel, shallow=False)
+
+
+def test_missing_texture_without_scikit_image_fails_the_frame_with_a_named_file(tmp_path):
+    scenes.write_job(tmp_path, 1, **KW)
+    code = ("import sys\nsys.modules['skimage'] = None\nfrom render_jobs.job import main\n"
+            "sys.exit(main([sys.argv[1], '--no-progress']))\n")
+    r = subprocess.run([sys.executable, "-c", code, str(tmp_path)], cwd=REPO, capture_output=True, text=True,
+                       timeout=120)
+    assert r.returncode == 1
+    err = json.loads((tmp_path / "errors.jsonl").read_text().splitlines()[0])
+    assert "brick.png" in err["error"] and "textures" in err["error"]
+
+
+def test_device_gpu_renders_on_a_gpu_or_fails_early_with_a_clear_error(tmp_path):
+    scenes.write_job(tmp_path, 1, **KW)
+    r = subprocess.run(_cmd(tmp_path, "--device", "gpu"), cwd=REPO, capture_output=True, text=True, timeout=120)
+    if r.returncode == 2:
+        assert "found no GPU" in r.stderr and not (tmp_path / "errors.jsonl").exists()
+    else:
+        assert r.returncode == 0, r.stderr[-2000:]
+        assert json.loads((tmp_path / "index.jsonl").read_text())["device"].startswith("GPU:")

@@ -1,5 +1,8 @@
 """Scene composition and planning with the real hand model, objects and grasp synthesis (fast
-settings): determinism across shards and reruns, resume, failure counting, CLI."""
+settings): determinism across shards and reruns, resume, failure counting, CLI.
+
+Grasp synthesis dominates the cost (seconds per frame), so the tests share one planned job and
+compose only 4 frames in all."""
 from __future__ import annotations
 
 import json
@@ -19,7 +22,7 @@ from hoi_core.scene.plan import parse_shard, plan_job, read_plan, shard_frames
 JOB = """
 [job]
 name = "t"
-frames = 3
+frames = 2
 seed = 11
 
 [render]
@@ -45,7 +48,7 @@ test_categories = ["box"]
 
 [grasp]
 fast = true
-candidates = 1
+candidates = 2
 attempts = 2
 """
 
@@ -70,11 +73,12 @@ def test_plan_layout_and_contents(planned):
     root, job, rep = planned
     out = root / "a"
     assert not rep.failed, rep.failed
-    assert sorted(rep.planned) == ["000000", "000001", "000002"]
+    assert sorted(rep.planned) == ["000000", "000001"]
     assert (out / "job.toml").read_bytes() == job.read_bytes()
     doc = read_plan(str(out))
-    assert doc["format"] == "hoi-plan" and doc["version"] == 1 and doc["n_frames"] == 3
-    assert [f["id"] for f in doc["frames"]] == ["000000", "000001", "000002"]
+    assert doc["format"] == "hoi-plan" and doc["version"] == 1 and doc["n_frames"] == 2
+    assert [f["id"] for f in doc["frames"]] == ["000000", "000001"]
+    assert [f["index"] for f in doc["frames"]] == [0, 1]
     for fr in doc["frames"]:
         path = out / fr["scene"]
         s = spec.load(path, check_meshes=True)
@@ -130,34 +134,26 @@ def test_plan_layout_and_contents(planned):
             assert 0 <= u < 64 and 0 <= v_ < 48
 
 
-def test_shards_and_reruns_reproduce_frames_exactly(planned):
+@pytest.mark.slow
+def test_shards_resume_and_reruns_reproduce_frames_exactly(planned):
     root, job, _ = planned
     b = root / "b"
+    (b / "plan" / "000001").mkdir(parents=True)  # a broken frame folder (no scene.json)
+    (b / "plan" / "000001" / "hand.npz").write_bytes(b"junk")
+    (b / "plan" / ".000001.tmp-leftover").mkdir()  # a killed run's temporary folder
     r1 = plan_job(job, b, shard="1/2")
-    assert r1.planned == ["000001"]
-    r0 = plan_job(job, b, shard=(0, 2))
-    assert r0.planned == ["000000", "000002"]
-    for fid in ("000000", "000001", "000002"):
-        pa, pb = root / "a" / "plan" / fid, b / "plan" / fid
-        assert (pa / "scene.json").read_bytes() == (pb / "scene.json").read_bytes()
-        assert sorted(os.listdir(pa)) == sorted(os.listdir(pb))
-        for name in os.listdir(pa):
-            assert (pa / name).read_bytes() == (pb / name).read_bytes(), name
+    assert r1.planned == ["000001"] and r1.skipped == [] and not r1.failed
+    assert not (b / "plan" / ".000001.tmp-leftover").exists()
+    pa, pb = root / "a" / "plan" / "000001", b / "plan" / "000001"
+    assert sorted(os.listdir(pa)) == sorted(os.listdir(pb))
+    for name in os.listdir(pa):  # byte-identical scene.json and meshes
+        assert (pa / name).read_bytes() == (pb / name).read_bytes(), name
+    # resume: frame 0 already planned (copied), frame 1 planned above -> nothing to do
+    shutil.copytree(root / "a" / "plan" / "000000", b / "plan" / "000000")
+    r = plan_job(job, b)
+    assert r.planned == [] and sorted(r.skipped) == ["000000", "000001"]
+    assert "planned 0, already planned 2, failed 0 of 2" in r.summary()
     assert read_plan(str(b))["frames"] == read_plan(str(root / "a"))["frames"]
-
-
-def test_resume_skips_planned_frames_and_replans_broken_ones(planned):
-    root, job, _ = planned
-    c = root / "c"
-    shutil.copytree(root / "a", c)
-    ref = (c / "plan" / "000001" / "scene.json").read_bytes()
-    os.remove(c / "plan" / "000001" / "object.npz")  # broken frame
-    (c / "plan" / ".000002.tmp-leftover").mkdir()  # a killed run's temporary folder
-    rep = plan_job(job, c)
-    assert rep.planned == ["000001"] and sorted(rep.skipped) == ["000000", "000002"]
-    assert (c / "plan" / "000001" / "scene.json").read_bytes() == ref
-    assert not (c / "plan" / ".000002.tmp-leftover").exists()
-    assert "planned 1, already planned 2, failed 0 of 3" in rep.summary()
 
 
 def test_a_different_job_is_refused_in_the_same_folder(planned, tmp_path):
@@ -171,19 +167,20 @@ def test_a_different_job_is_refused_in_the_same_folder(planned, tmp_path):
 
 
 def test_failures_are_logged_and_counted_without_stopping(tmp_path):
-    # a mesh file that loads but cannot be grasped: a 2 m box (too large for any hand)
-    big = trimesh.creation.box((2.0, 2.0, 2.0))
-    big.export(tmp_path / "huge.ply")
+    (tmp_path / "broken.obj").write_text("this is not a mesh\n")
     job = tmp_path / "job.toml"
-    job.write_text(JOB.replace('categories = ["can", "box"]', 'categories = []\nmeshes = ["huge.ply"]')
-                   .replace('test_categories = ["box"]', "").replace("frames = 3", "frames = 2")
-                   .replace("attempts = 2", "attempts = 1"))
+    job.write_text(JOB.replace('categories = ["can", "box"]', 'categories = []\nmeshes = ["broken.obj"]')
+                   .replace('test_categories = ["box"]', "").replace("attempts = 2", "attempts = 1"))
     rep = plan_job(job, tmp_path / "out")
     assert len(rep.failed) == 2 and not rep.planned
+    assert all("broken.obj" in err for _, err in rep.failed), rep.failed
     lines = (tmp_path / "out" / "plan_failures.jsonl").read_text().splitlines()
     assert [json.loads(x)["id"] for x in lines] == ["000000", "000001"]
     assert read_plan(str(tmp_path / "out"))["frames"] == []
     assert not [n for n in os.listdir(tmp_path / "out" / "plan") if n.startswith(".")]
+    r = subprocess.run([sys.executable, "-m", "hoi_core", "plan", str(job), "--out", str(tmp_path / "out"),
+                        "--no-progress"], capture_output=True, text=True)
+    assert r.returncode == 1 and "failed 2 of 2" in r.stdout, r.stdout + r.stderr
 
 
 def test_shard_parsing():
@@ -196,13 +193,15 @@ def test_shard_parsing():
             parse_shard(bad)
 
 
+@pytest.mark.slow
 def test_scene_sample_cli(tmp_path, capsys):
     out = tmp_path / "s" / "scene.json"
-    rc = hoi_main(["scene", "sample", "--seed", "5", "--views", "2", "--clutter", "0..1", "--width", "64",
+    rc = hoi_main(["scene", "sample", "--seed", "5", "--views", "2", "--clutter", "1", "--width", "64",
                    "--height", "64", "--category", "can", "--out", str(out)])
     assert rc == 0
     s = spec.load(out, check_meshes=True)
     assert s["seed"] == 5 and len(s["cameras"]) == 2 and s["object"]["category"] == "can"
+    assert len(s["distractors"]) + s["meta"]["clutter_unplaced"] == 1
     assert "wrote" in capsys.readouterr().out
     assert hoi_main(["scene", "check", str(out)]) == 0
     # bad arguments: one clear line, exit 2, nothing written

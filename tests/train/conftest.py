@@ -42,8 +42,8 @@ def look_at_cTw(eye, target):
 
 def shapes_for(i: int):
     rng = np.random.default_rng(100 + i)
-    sphere = (np.array([0.05, 0.0, -0.02]) + rng.uniform(-0.01, 0.01, 3), 0.035 + 0.01 * rng.random())
-    box = (np.array([0.10, 0.03, -0.05]) + rng.uniform(-0.01, 0.01, 3), np.array([0.03, 0.02, 0.04]) * (0.8 + 0.4 * rng.random()))
+    sphere = (np.array([0.03, -0.02, 0.0]) + rng.uniform(-0.01, 0.01, 3), 0.055 + 0.01 * rng.random())
+    box = (np.array([0.12, 0.04, -0.06]) + rng.uniform(-0.01, 0.01, 3), np.array([0.05, 0.04, 0.06]) * (0.8 + 0.4 * rng.random()))
     return sphere, box
 
 
@@ -148,15 +148,21 @@ def trained(fake_dataset, tmp_path_factory):
 
     from hoi_core.train.ae import train_ae
     from hoi_core.train.svho import train_svho
-    torch.set_num_threads(2)
     runs = tmp_path_factory.mktemp("runs")
     out = {}
     for part in ("hand", "object"):
         r = train_ae(fake_dataset, part, runs / f"ae_{part}", preset="tiny", steps=80, batch=3, lr=3e-3,
                      seed=1, split="all", ckpt_every=40, log_every=40, device="cpu", quiet=True)
         out[f"ae_{part}"] = Path(r["checkpoint"])
-    r = train_svho(fake_dataset, out["ae_hand"], out["ae_object"], runs / "svho", preset="tiny", steps=30,
-                   batch=4, lr=2e-3, seed=2, split="all", ckpt_every=15, log_every=15, device="cpu", quiet=True)
+    r = train_svho(fake_dataset, out["ae_hand"], out["ae_object"], runs / "svho", preset="tiny", steps=100,
+                   batch=4, lr=3e-3, seed=2, split="all", ckpt_every=15, log_every=15, device="cpu", quiet=True)
     out["svho"] = Path(r["checkpoint"])
     out["runs"] = runs
     return out
+
+
+@pytest.fixture(autouse=True, scope="session")
+def _torch_one_thread():
+    """One torch thread per test process (2 shared cores; oversubscription makes small ops far slower)."""
+    import torch
+    torch.set_num_threads(1)

@@ -1,0 +1,254 @@
+"""``hoi demo --out OUT``: the main job, end to end, on a built-in default.
+
+1. plan one scene with an object of a category the shipped model never saw in training, and render
+   8 views with all ground-truth passes (``hoi render``);
+2. export the frame's ground truth as a Result (``hoi result from-frame``);
+3. reconstruct hand and object with the shipped SVHO model from 1, 2, 4 and 8 views
+   (``hoi reconstruct``);
+4. evaluate every reconstruction against the ground truth (Chamfer cm², F-score; ``hoi eval meshes``
+   protocols, both ``hand-frame`` and ``gf`` alignment);
+5. write a contact sheet PNG (the views, the ground truth, each reconstruction) and a ``.blend`` with
+   every result imported through the add-on.
+"""
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+from hoi_core.errors import HoiError, InputError
+
+REPO_ROOT = Path(__file__).resolve().parents[2]
+SHIPPED_CHECKPOINT = REPO_ROOT / "hoi_core" / "models" / "weights" / "svho_cpu.safetensors"
+VIEW_COUNTS = (1, 2, 4, 8)
+
+DEMO_JOB = """\
+# Written by `hoi demo`: one frame, {views} views, an object category unseen in training.
+[job]
+name = "hoi-demo"
+frames = 1
+seed = {seed}
+
+[render]
+width = {size}
+height = {size}
+samples = 16
+denoise = false
+
+[scene]
+views = {views}
+rig = "dexycb"
+clutter = [0, 1]
+side = "right"
+held_prob = 1.0
+distance = [0.5, 0.8]
+hfov_deg = [30, 40]
+
+[objects]
+categories = [{category}]
+distractors = ["can", "box", "ball"]
+
+[splits]
+train = 0.0
+val = 0.0
+test = 1.0
+
+[grasp]
+fast = true
+candidates = 2
+attempts = 3
+"""
+
+
+def register(sub) -> None:
+    p = sub.add_parser("demo", help="the main job: render a scene, reconstruct from 1/2/4/8 views, evaluate",
+                       description=__doc__.split("\n\n")[0])
+    p.add_argument("--out", default="out/demo", help="output folder (default out/demo)")
+    p.add_argument("--checkpoint", default=None,
+                   help=f"SVHO checkpoint (default: the shipped {SHIPPED_CHECKPOINT.relative_to(REPO_ROOT)})")
+    p.add_argument("--seed", type=int, default=3, help="scene seed (default 3)")
+    p.add_argument("--category", default="mug",
+                   help="object category, unseen in training by default (mug)")
+    p.add_argument("--size", type=int, default=320, help="rendered image size in pixels (default 320)")
+    p.add_argument("--no-blend", action="store_true", help="skip the .blend and the preview renders")
+    p.set_defaults(func=run)
+
+
+def _step(i: int, n: int, text: str) -> float:
+    print(f"[{i}/{n}] {text}", flush=True)
+    return time.perf_counter()
+
+
+def _done(t0: float, extra: str = "") -> None:
+    print(f"      done in {time.perf_counter() - t0:.1f} s{(' — ' + extra) if extra else ''}", flush=True)
+
+
+def _metrics_row(ev: dict, part: str) -> dict:
+    rec = ev.get(part) or {}
+    return {"chamfer_cm2": rec.get("chamfer_cm2"), "fscore": rec.get("fscore", {}),
+            "failed": bool(rec.get("failures"))}
+
+
+def run(args) -> int:
+    from hoi_core.objects import CATEGORIES
+
+    if args.category not in CATEGORIES:
+        raise InputError(f"--category {args.category!r}: choose one of {', '.join(sorted(CATEGORIES))}")
+    if args.size < 64 or args.size > 2048:
+        raise InputError(f"--size {args.size}: use 64..2048 pixels")
+    ckpt = Path(args.checkpoint) if args.checkpoint else SHIPPED_CHECKPOINT
+    if not ckpt.is_file():
+        raise InputError(f"checkpoint {ckpt} not found (train one with `hoi train svho`, see docs/svho.md)")
+    out = Path(args.out).resolve()
+    out.mkdir(parents=True, exist_ok=True)
+    n_steps = 5 if args.no_blend else 6
+    t_all = time.perf_counter()
+
+    # 1. plan + render
+    t0 = _step(1, n_steps, f"plan and render one scene ({args.category}, 8 views, {args.size}²) -> {out / 'dataset'}")
+    job = out / "demo_job.toml"
+    job.write_text(DEMO_JOB.format(seed=args.seed, size=args.size, views=8, category=json.dumps(args.category)))
+    from hoi_core.cli.render import render_command
+    from hoi_core.scene.plan import plan_job
+
+    dataset = out / "dataset"
+    report = plan_job(str(job), str(dataset), progress=True)
+    if report.failed:
+        raise HoiError(f"planning the demo scene failed: {report.summary()}")
+    r = subprocess.run(render_command(str(dataset)))
+    frames = sorted((dataset / "frames").glob("[0-9]*"))
+    if r.returncode != 0 or not frames:
+        raise HoiError(f"rendering {dataset} failed (exit {r.returncode}); see {dataset / 'errors.jsonl'}")
+    frame = frames[0]
+    _done(t0, str(frame))
+
+    # 2. ground truth as a result
+    t0 = _step(2, n_steps, "export the ground truth as a result")
+    from hoi_core.result import from_frame, write_result
+
+    results = out / "results"
+    gt_dir = write_result(from_frame(frame), results / "ground_truth", overwrite=True)
+    _done(t0, str(gt_dir))
+
+    # 3. reconstruct from 1, 2, 4, 8 views (one model load, per-view predictions reused)
+    t0 = _step(3, n_steps, f"reconstruct from {', '.join(map(str, VIEW_COUNTS))} views with {ckpt.name}")
+    from hoi_core.infer.reconstruct import reconstruct_frame
+    from hoi_core.models.svho import SVHO
+
+    model, meta = SVHO.load(ckpt)
+    rec_dirs = {}
+    for n in VIEW_COUNTS:
+        t1 = time.perf_counter()
+        views = ",".join(str(i) for i in range(n))
+        try:
+            result, _ = reconstruct_frame(frame, ckpt, views=views, model=model, meta=meta)
+        except HoiError as e:
+            print(f"      {n} view(s): no reconstruction ({e})", flush=True)
+            continue
+        rec_dirs[n] = write_result(result, results / f"svho_{n}views", overwrite=True)
+        print(f"      {n} view(s): {time.perf_counter() - t1:.2f} s -> {rec_dirs[n]}", flush=True)
+    _done(t0)
+
+    # 4. evaluate
+    t0 = _step(4, n_steps, "evaluate against the ground truth (hand-frame and gf alignment)")
+    from hoi_core.eval.evaluate import evaluate_paths
+
+    metrics = {"frame": str(frame), "category": args.category, "checkpoint": str(ckpt), "rows": []}
+    for n in VIEW_COUNTS:
+        for align in ("hand-frame", "gf"):
+            row = {"views": n, "alignment": align}
+            if n not in rec_dirs:
+                row.update({"hand": {"failed": True}, "object": {"failed": True}})
+            else:
+                ev = evaluate_paths(rec_dirs[n], gt_dir, part="both", align=align, seed=0, progress=False)
+                row.update({"hand": _metrics_row(ev, "hand"), "object": _metrics_row(ev, "object")})
+            metrics["rows"].append(row)
+    _write_json(out / "metrics.json", metrics)
+    table = _metrics_table(metrics["rows"])
+    (out / "metrics.md").write_text(table + "\n")
+    print(table)
+    _done(t0, str(out / "metrics.json"))
+
+    # 5. contact sheet (and 6. the .blend, whose previews feed the sheet)
+    previews = {}
+    if not args.no_blend:
+        t0 = _step(5, n_steps, "import every result into Blender through the add-on -> demo.blend")
+        previews = _blend_and_previews(out, gt_dir, rec_dirs)
+        _done(t0, str(out / "demo.blend"))
+    t0 = _step(n_steps, n_steps, "contact sheet")
+    sheet = _contact_sheet(out, frame, previews)
+    _done(t0, str(sheet))
+    print(f"demo finished in {time.perf_counter() - t_all:.0f} s; outputs in {out}:")
+    for name in ("dataset", "results", "metrics.json", "metrics.md", "contact_sheet.png", "demo.blend"):
+        if (out / name).exists():
+            print(f"  {out / name}")
+    return 0
+
+
+def _write_json(path: Path, obj) -> None:
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_text(json.dumps(obj, indent=2))
+    os.replace(tmp, path)
+
+
+def _fmt(v, digits=3) -> str:
+    return "fail" if v is None else f"{v:.{digits}f}"
+
+
+def _metrics_table(rows: list[dict]) -> str:
+    lines = ["| views | alignment | hand CD (cm²) | hand F@1mm | hand F@5mm | object CD (cm²) | object F@5mm | object F@10mm |",
+             "|---:|---|---:|---:|---:|---:|---:|---:|"]
+    for r in rows:
+        h, o = r["hand"], r["object"]
+        hf, of = h.get("fscore") or {}, o.get("fscore") or {}
+        lines.append(f"| {r['views']} | {r['alignment']} | {_fmt(h.get('chamfer_cm2'))} | {_fmt(hf.get('1mm'))} | "
+                     f"{_fmt(hf.get('5mm'))} | {_fmt(o.get('chamfer_cm2'))} | {_fmt(of.get('5mm'))} | "
+                     f"{_fmt(of.get('10mm'))} |")
+    return "\n".join(lines)
+
+
+def _blend_and_previews(out: Path, gt_dir: Path, rec_dirs: dict) -> dict:
+    """Import all results into one .blend with the add-on (a bpy subprocess) and render a preview of
+    each through view 0's camera. Returns {label: png path}."""
+    items = [("ground truth", str(gt_dir))] + [(f"{n} view{'s' if n > 1 else ''}", str(d)) for n, d in rec_dirs.items()]
+    spec = out / "previews" / "items.json"
+    spec.parent.mkdir(exist_ok=True)
+    spec.write_text(json.dumps({"items": items, "blend": str(out / "demo.blend"),
+                                "preview_dir": str(spec.parent)}))
+    env = dict(os.environ)
+    env.setdefault("BLENDER_USER_RESOURCES", str(out / ".blender_user"))
+    env.setdefault("XDG_CACHE_HOME", str(out / ".cache"))
+    r = subprocess.run([sys.executable, "-m", "render_jobs.preview", str(spec)], env=env,
+                       capture_output=True, text=True)
+    if r.returncode != 0:
+        tail = "\n".join((r.stderr or r.stdout).strip().splitlines()[-8:])
+        raise HoiError(f"importing the results into Blender failed:\n{tail}")
+    done = json.loads(spec.with_name("previews.json").read_text())
+    return {label: Path(p) for label, p in done.items()}
+
+
+def _contact_sheet(out: Path, frame: Path, previews: dict) -> Path:
+    from PIL import Image, ImageDraw
+
+    tile = 192
+    views = sorted((frame / "views").iterdir())
+    row1 = [(f"view {v.name}", Image.open(v / "rgb.png").convert("RGB")) for v in views]
+    row2 = [(label, Image.open(p).convert("RGB")) for label, p in previews.items()]
+    cols = max(len(row1), len(row2), 1)
+    rows = [row1] + ([row2] if row2 else [])
+    sheet = Image.new("RGB", (cols * tile, len(rows) * (tile + 18)), (255, 255, 255))
+    draw = ImageDraw.Draw(sheet)
+    for ri, row in enumerate(rows):
+        for ci, (label, im) in enumerate(row):
+            im = im.resize((tile, tile), Image.BILINEAR)
+            y = ri * (tile + 18)
+            sheet.paste(im, (ci * tile, y + 18))
+            draw.text((ci * tile + 4, y + 3), label, fill=(0, 0, 0))
+    path = out / "contact_sheet.png"
+    tmp = out / ".contact_sheet.tmp.png"
+    sheet.save(tmp)
+    os.replace(tmp, path)
+    return path

@@ -1,0 +1,1 @@
+"""Shipped data of the built-in hand (builtin_right.npz, made by hoi_core.hand.builtin)."""

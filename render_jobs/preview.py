@@ -1,0 +1,93 @@
+"""Import Result folders into one .blend through the add-on, and render a preview of each.
+
+``python -m render_jobs.preview ITEMS.json`` where ITEMS.json is
+``{"items": [[label, result_dir], ...], "blend": path, "preview_dir": dir}``. Every result is imported
+with the add-on's importer (one collection each); the preview of a result is a Workbench render of
+that collection alone through the first camera of the first result. Writes ``previews.json``
+({label: png}) beside ITEMS.json and saves the .blend (to a temporary name, then moved into place).
+Used by ``hoi demo``; needs a repository checkout (the add-on is imported from ``addon/``).
+"""
+from __future__ import annotations
+
+import json
+import os
+import sys
+from pathlib import Path
+
+REPO_ROOT = Path(__file__).resolve().parents[1]
+
+
+def _exclude(view_layer, coll, excluded: bool) -> None:
+    stack = [view_layer.layer_collection]
+    while stack:
+        lc = stack.pop()
+        if lc.collection == coll:
+            lc.exclude = excluded
+            return
+        stack.extend(lc.children)
+
+
+def main(argv: list[str]) -> int:
+    if len(argv) != 1:
+        print("usage: python -m render_jobs.preview ITEMS.json", file=sys.stderr)
+        return 2
+    spec_path = Path(argv[0])
+    spec = json.loads(spec_path.read_text())
+    import bpy
+
+    if str(REPO_ROOT) not in sys.path:
+        sys.path.insert(0, str(REPO_ROOT))
+    import addon
+    from addon import importer
+
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    addon.register()
+    scene = bpy.context.scene
+    colls = []
+    for label, path in spec["items"]:
+        coll, _ = importer.import_result(path, bpy.context, set_resolution=(not colls))
+        coll["hoi_label"] = label
+        colls.append((label, coll))
+    cam = next((o for o in colls[0][1].all_objects if o.type == "CAMERA"), None)
+    if cam is None:
+        print(f"{spec['items'][0][1]}: the first result has no camera to preview through", file=sys.stderr)
+        return 1
+    scene.camera = cam
+    scene.render.engine = "BLENDER_WORKBENCH"
+    scene.display.shading.light = "STUDIO"
+    scene.display.shading.color_type = "MATERIAL"
+    scene.render.resolution_percentage = 100
+    scene.render.image_settings.file_format = "PNG"
+    out_dir = Path(spec["preview_dir"])
+    previews = {}
+    for i, (label, coll) in enumerate(colls):
+        for _, other in colls:
+            _exclude(bpy.context.view_layer, other, other != coll)
+        # cameras live in the first collection: keep them, but render only this result's meshes
+        if coll != colls[0][1]:
+            _exclude(bpy.context.view_layer, colls[0][1], False)
+            for o in colls[0][1].all_objects:
+                o.hide_render = o.type == "MESH" or o.type == "ARMATURE"
+        else:
+            for o in colls[0][1].all_objects:
+                o.hide_render = False
+        png = out_dir / f"preview_{i:02d}.png"
+        scene.render.filepath = str(png)
+        bpy.ops.render.render(write_still=True)
+        previews[label] = str(png)
+    for _, c in colls:
+        _exclude(bpy.context.view_layer, c, False)
+    for o in colls[0][1].all_objects:
+        o.hide_render = False
+    blend = Path(spec["blend"])
+    tmp = blend.with_name(f".{blend.stem}.tmp.blend")
+    bpy.ops.wm.save_as_mainfile(filepath=str(tmp), check_existing=False, copy=True)
+    os.replace(tmp, blend)
+    out = spec_path.with_name("previews.json")
+    out.write_text(json.dumps(previews, indent=2))
+    addon.unregister()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))
