@@ -2,7 +2,7 @@
 
 ``render_job(DIR)`` renders every frame of ``DIR/plan.json`` that is not complete yet:
 
-- ``shard=(i, n)`` takes the frames at positions k with k % n == i (0-based, disjoint, covering);
+- ``shard=(i, n)`` takes the frames whose job index k has k % n == i (0-based, disjoint, covering);
   shards may run at the same time on the same folder.
 - resume: a frame is complete when ``frames/<id>/`` exists (it is renamed into place only after
   every file is written); a complete frame missing from ``index.jsonl`` (killed between rename and

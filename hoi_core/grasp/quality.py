@@ -47,22 +47,33 @@ def region_of_part() -> np.ndarray:
 
 
 def intersection_volume(hand_v, hand_f, obj_v, obj_f, s_hand=None, pitch: float = 0.001) -> float:
-    """Volume (m³) inside both closed meshes, voxelised at ``pitch`` around the penetration."""
+    """Volume (m³) inside both closed meshes, counted on a ``pitch`` voxel grid.
+
+    Only voxels within 1.2 cm of a hand vertex that is within 2 mm of the object (or inside it)
+    can be in both meshes as long as no hand part is more than 1.2 cm thick beyond its contacts,
+    so the grid is restricted to them; each is then classified exactly (winding number) against
+    both meshes.
+    """
+    from scipy.spatial import cKDTree
+
     if s_hand is None:
         s_hand = exact_sdf(hand_v, obj_v, obj_f)
-    inside = s_hand < 0
-    if not inside.any():
+    near = s_hand < CONTACT_THRESHOLD
+    if not near.any():
         return 0.0
-    pts = hand_v[inside]
-    lo, hi = pts.min(0) - 0.006, pts.max(0) + 0.006
-    lo = np.maximum(lo, obj_v.min(0))
-    hi = np.minimum(hi, obj_v.max(0))
+    pts = hand_v[near]
+    lo = np.maximum(pts.min(0) - 0.012, obj_v.min(0))
+    hi = np.minimum(pts.max(0) + 0.012, obj_v.max(0))
     if np.any(hi <= lo):
         return 0.0
     ax = [np.arange(lo[i] + pitch / 2, hi[i], pitch) for i in range(3)]
-    q = np.stack(np.meshgrid(*ax, indexing="ij"), -1).reshape(-1, 3)
-    if len(q) > 2_000_000:  # keep memory bounded on huge overlaps: coarser voxels
+    if np.prod([len(a) for a in ax]) > 8_000_000:
         return intersection_volume(hand_v, hand_f, obj_v, obj_f, s_hand, pitch * 2)
+    q = np.stack(np.meshgrid(*ax, indexing="ij"), -1).reshape(-1, 3)
+    d, _ = cKDTree(pts).query(q, distance_upper_bound=0.012)
+    q = q[np.isfinite(d)]
+    if len(q) == 0:
+        return 0.0
     in_obj = exact_sdf(q, obj_v, obj_f) < 0
     if not in_obj.any():
         return 0.0

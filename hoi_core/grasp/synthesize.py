@@ -337,7 +337,7 @@ def optimise(sdf: ObjectSDF, model, zones: HandZones, go, tr, hp, betas, iters: 
         {"params": [hp], "lr": 0.05 * lr},
     ])
     # cosine decay of every group's rate to 5% of its start
-    sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda i: 0.05 + 0.95 * 0.5 * (1 + math.cos(math.pi * min(i, iters) / iters)))
+    sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda i: 0.05 + 0.95 * 0.5 * (1 + math.cos(math.pi * min(i, iters) / max(iters, 1))))
     names = list(zones.zones)
     zidx = [torch.as_tensor(zones.zones[k]) for k in names]
     zw = torch.tensor([2.0 if k.startswith("thumb_tip") else 1.5 if k.endswith("_tip")
@@ -445,7 +445,7 @@ def _synthesize(object_mesh, n, rng, hand_model, fast, side, betas, n_candidates
     zones = hand_zones(model)
     hand_f = np.asarray(getattr(model, "faces_closed", model.faces))
     B = n_candidates or (max(6, 2 * n) if fast else max(12, 3 * n))
-    iters = iters or (60 if fast else 120)
+    iters = iters if iters is not None else (60 if fast else 120)
     be = np.zeros((B, 10)) if betas is None else np.broadcast_to(np.asarray(betas, float), (B, 10)).copy()
 
     sdf = ObjectSDF(ov, of)
@@ -472,7 +472,7 @@ def _synthesize(object_mesh, n, rng, hand_model, fast, side, betas, n_candidates
     sim_obj = None
     if simulate:
         sim_obj = Q.SimObject(ov, of)
-        n_sim = min(B, 2 * n)
+        n_sim = min(B, max(2 * n, 8))
         for b in order[:n_sim]:
             quals[b]["sim_displacement_cm"] = Q.simulation_displacement(sim_obj, HV[b], hand_f) * 100.0
         order = sorted(range(B), key=lambda b: _rank_key(quals[b]), reverse=True)
@@ -488,13 +488,15 @@ def _synthesize(object_mesh, n, rng, hand_model, fast, side, betas, n_candidates
                               for c in chosen):
                 continue
             chosen.append(b)
+    for b in chosen:
+        quals[b]["intersection_volume_cm3"] = Q.intersection_volume(HV[b], hand_f, ov, of) * 1e6
     total = time.perf_counter() - t0
     grasps = []
     for rank, b in enumerate(chosen):
         q = quals[b]
-        q["intersection_volume_cm3"] = Q.intersection_volume(HV[b], hand_f, ov, of) * 1e6
         q["passes_goals"] = Q.passes(q, with_sim=simulate)
         q["seconds_per_grasp"] = total / n
+        q["timing_s"] = {"sdf": t_sdf, "optimise": t_opt, "evaluate_and_simulate": total - t_sdf - t_opt}
         grasps.append(Grasp(global_orient=go[b], hand_pose=hp[b], betas=be[b], transl=tr[b], quality=q,
                             vertices=HV[b].astype(np.float32), joints=HJ[b], oTh=_oTh(model, go[b], be[b], tr[b]),
                             side=side, rank=rank, init=names[b], hand_model=getattr(model, "name", "builtin")))

@@ -470,7 +470,8 @@ def _grasp_quality(g) -> dict:
         q = q.to_dict() if hasattr(q, "to_dict") else dict(vars(q))
     return {str(k): (float(v) if isinstance(v, (float, np.floating)) else
                      int(v) if isinstance(v, (int, np.integer)) and not isinstance(v, bool) else v)
-            for k, v in q.items() if isinstance(v, (int, float, np.number, bool, str))}
+            for k, v in q.items() if isinstance(v, (int, float, np.number, bool, str))
+            and not k.startswith(("seconds", "time"))}  # wall times would break byte-identical reruns
 
 
 def pose_hand(side: str, params: dict):

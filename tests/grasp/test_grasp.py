@@ -1,0 +1,177 @@
+"""Grasp synthesis and quality: real hand model, real SDF, real pybullet (fast settings)."""
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import torch
+import trimesh
+
+from hoi_core.cli.main import main
+from hoi_core.errors import InputError
+from hoi_core.grasp import quality as Q
+from hoi_core.grasp.sdf_grid import ObjectSDF, exact_sdf
+from hoi_core.grasp.synthesize import HandProxy, hand_zones, reduced_model, synthesize_grasps
+from hoi_core.hand import HandModel
+from hoi_core.hand.poses import PRESETS
+from hoi_core.objects import sample_object
+
+
+@pytest.fixture(scope="module")
+def hand():
+    return HandModel.builtin("right")
+
+
+def test_sdf_grid_matches_exact_near_surface():
+    obj = sample_object("can", 0)
+    sdf = ObjectSDF(obj.vertices, obj.faces)
+    rng = np.random.default_rng(0)
+    p = rng.uniform(obj.vertices.min(0) - 0.05, obj.vertices.max(0) + 0.05, (4000, 3))
+    ex = exact_sdf(p, obj.vertices, obj.faces)
+    gr = sdf(torch.tensor(p)).numpy()
+    near = np.abs(ex) < 0.006
+    assert np.abs(ex - gr)[near].max() < 0.75 * sdf.pitch + 1e-4
+    assert np.all(np.sign(gr[np.abs(ex) > 0.004]) == np.sign(ex[np.abs(ex) > 0.004]))
+    # outside the grid the value keeps growing with the distance (attraction from far away)
+    far = torch.tensor([[0.5, 0.0, 0.05], [1.0, 0.0, 0.05]])
+    v = sdf(far).numpy()
+    assert v[1] - v[0] == pytest.approx(0.5, abs=1e-3)
+    # gradient flows to the points and the normal points outward on the side wall
+    q = torch.tensor([[obj.params["radius"] + 0.003, 0.0, obj.extents[2] / 2]], requires_grad=True)
+    sdf(q).sum().backward()
+    assert q.grad[0, 0] > 0.9
+    n = sdf.normals(q.detach())
+    assert n[0, 0] > 0.95
+
+
+def test_zones_reduced_model_and_proxy(hand):
+    z = hand_zones(hand)
+    assert {"thumb_tip", "index_tip", "middle_tip", "ring_tip", "pinky_tip", "palm"} <= set(z.zones)
+    assert all(len(v) > 3 for v in z.zones.values())
+    assert z.palm_centre[2] < 0  # the palm faces -z
+    sub, zs = reduced_model(hand, z)
+    pose = torch.tensor(PRESETS["power"][None], dtype=torch.float32)
+    go = torch.tensor([[0.3, -0.2, 0.1]])
+    a = hand(global_orient=go, hand_pose=pose).vertices[0]
+    b = sub(global_orient=go, hand_pose=pose).vertices[0]
+    for k in z.zones:
+        assert torch.allclose(a[z.zones[k]], b[zs.zones[k]], atol=1e-6)
+    # the proxy agrees in sign with the real hand surface for points well inside / outside
+    out = hand(global_orient=go, hand_pose=pose)
+    hv = out.vertices[0].numpy().astype(np.float64)
+    p = np.random.default_rng(1).uniform(hv.min(0), hv.max(0), (3000, 3))
+    ex = exact_sdf(p, hv, hand.faces_closed)
+    px = HandProxy(hand)(out.transforms, torch.tensor(p, dtype=torch.float32))[0].numpy()
+    deep = px < -0.003
+    assert deep.sum() > 50 and (ex[deep] < 0.002).mean() > 0.98  # proxy-inside is truly (nearly) inside
+
+
+def test_quality_figures_on_known_configuration(hand):
+    # a box pressed into the palm: the depth equals the analytic box SDF at the hand vertices
+    v = hand().vertices[0].numpy().astype(np.float64)
+    f = hand.faces_closed
+    z = hand_zones(hand)
+    palm = v[z.zones["palm"]]
+    centre = np.array([palm[:, 0].mean(), palm[:, 1].mean(), np.median(palm[:, 2]) + 0.004 - 0.02])
+    half = np.array([0.015, 0.015, 0.02])
+    box = trimesh.creation.box(2 * half)
+    box.apply_translation(centre)
+    d = np.abs(v - centre) - half
+    box_sdf = np.linalg.norm(np.maximum(d, 0), axis=1) + np.minimum(d.max(1), 0)
+    q = Q.static_quality(v, f, z.labels, box.vertices, box.faces)
+    assert q["max_penetration_mm"] == pytest.approx(max(-box_sdf.min(), 0) * 1000, abs=1e-3)
+    assert q["max_penetration_mm"] > 2.0
+    assert "palm" in q["contact_regions"] and q["min_distance_mm"] == 0.0
+    assert q["intersection_volume_cm3"] > 0.5
+    assert not Q.passes(q)
+    # moved 2 cm away: no contact, distance 2 cm
+    box.apply_translation((0, 0, -0.025))
+    q2 = Q.static_quality(v, f, z.labels, box.vertices, box.faces)
+    assert q2["max_penetration_mm"] == 0.0 and q2["n_contact_regions"] == 0
+    assert q2["intersection_volume_cm3"] == 0.0
+    assert 15.0 < q2["min_distance_mm"] < 25.0
+    # simulation: a box resting on an upturned flat palm stays; without support it falls
+    flip = np.diag([1.0, -1.0, -1.0])  # rotate the hand 180 deg about x: palm up
+    hv_up = v @ flip.T
+    palm_up = hv_up[z.zones["palm"]]
+    b2 = trimesh.creation.box((0.03, 0.03, 0.03))
+    b2.apply_translation((palm_up[:, 0].mean(), palm_up[:, 1].mean(), palm_up[:, 2].max() + 0.0155))
+    so = Q.SimObject(b2.vertices, b2.faces)
+    assert so.method == "convex_hull"
+    assert Q.simulation_displacement(so, hv_up, f[:, ::-1], seconds=0.5) < 0.01
+    b2.apply_translation((0.3, 0, 0))
+    so2 = Q.SimObject(b2.vertices, b2.faces)
+    assert Q.simulation_displacement(so2, hv_up, f[:, ::-1], seconds=0.5) > 0.9  # free fall: 1.2 m
+
+
+def test_vhacd_for_concave_object():
+    mug = sample_object("mug", 0)
+    so = Q.SimObject(mug.vertices, mug.faces)
+    assert so.method == "vhacd" and len(so.pieces) > 2
+
+
+@pytest.mark.parametrize("category", ["can", "cellphone"])
+def test_synthesis_fast_meets_goals(hand, category):
+    obj = sample_object(category, 3)
+    grasps = synthesize_grasps(obj, n=2, rng=0, hand_model=hand, fast=True)
+    assert len(grasps) == 2 and [g.rank for g in grasps] == [0, 1]
+    g = grasps[0]
+    q = g.quality
+    for key in ("max_penetration_mm", "intersection_volume_cm3", "n_contact_regions", "min_distance_mm",
+                "sim_displacement_cm", "seconds_per_grasp"):
+        assert key in q and np.isfinite(q[key])
+    # the best grasp meets the static goals (fast settings); the figures are re-measured here
+    assert q["max_penetration_mm"] <= 2.0 and q["n_contact_regions"] >= 3 and q["min_distance_mm"] <= 5.0
+    s = exact_sdf(g.vertices, obj.vertices, obj.faces)
+    assert max(-s.min(), 0) * 1000 == pytest.approx(q["max_penetration_mm"], abs=0.05)
+    # hand parameters reproduce the vertices (object frame) and oTh maps the wrist
+    out = hand(global_orient=torch.tensor(g.global_orient[None], dtype=torch.float32),
+               hand_pose=torch.tensor(g.hand_pose[None], dtype=torch.float32),
+               betas=torch.tensor(g.betas[None], dtype=torch.float32),
+               transl=torch.tensor(g.transl[None], dtype=torch.float32))
+    assert np.allclose(out.vertices[0].numpy(), g.vertices, atol=1e-5)
+    assert np.allclose(g.oTh[:3, 3], out.joints[0, 0].numpy(), atol=1e-5)
+    from hoi_core.hand import limits
+    assert limits.within(g.hand_pose)
+    json.dumps(g.params())
+    json.dumps(g.quality)
+
+
+def test_determinism_and_errors(hand):
+    obj = sample_object("box", 1)
+    a = synthesize_grasps(obj, n=1, rng=5, hand_model=hand, fast=True, simulate=False, n_candidates=4, iters=10)
+    b = synthesize_grasps(obj, n=1, rng=5, hand_model=hand, fast=True, simulate=False, n_candidates=4, iters=10)
+    assert np.allclose(a[0].vertices, b[0].vertices, atol=1e-6)
+    assert "sim_displacement_cm" not in a[0].quality
+    with pytest.raises(InputError):
+        synthesize_grasps((np.zeros((0, 3)), np.zeros((0, 3), int)), n=1)
+    with pytest.raises(InputError):
+        synthesize_grasps(obj, n=0)
+
+
+def test_cli_grasp(tmp_path, capsys):
+    src = tmp_path / "can.ply"
+    sample_object("can", 2).to_trimesh().export(src)
+    out = tmp_path / "g"
+    assert main(["grasp", "--object", str(src), "--n", "2", "--seed", "1", "--out", str(out), "--fast"]) == 0
+    summary = json.loads((out / "grasps.json").read_text())
+    assert len(summary["grasps"]) == 2 and summary["frame"] == "o"
+    for g in summary["grasps"]:
+        d = out / g["folder"]
+        params = json.loads((d / "params.json").read_text())
+        assert len(params["hand_pose"]) == 45 and len(params["betas"]) == 10
+        assert "max_penetration_mm" in json.loads((d / "quality.json").read_text())
+        with np.load(d / "hand.npz") as z:
+            assert z["vertices"].dtype == np.float32 and z["faces"].dtype == np.int32
+        assert (d / "hand.ply").exists()
+    assert (out / "object.ply").exists() and (out / "object.npz").exists()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["can.ply", "g"]  # no temporary folder left
+    # bad inputs: clear error, nothing written
+    bad = tmp_path / "bad.obj"
+    bad.write_text("v 0 0 0\n")
+    assert main(["grasp", "--object", str(bad), "--out", str(tmp_path / "g2")]) == 2
+    assert "bad.obj" in capsys.readouterr().err
+    assert main(["grasp", "--object", str(src), "--units", "mm", "--out", str(tmp_path / "g3")]) == 2
+    assert "wrong --units" in capsys.readouterr().err
+    assert not (tmp_path / "g2").exists() and not (tmp_path / "g3").exists()
