@@ -3,7 +3,7 @@
 ``python -m render_jobs.preview ITEMS.json`` where ITEMS.json is
 ``{"items": [[label, result_dir], ...], "blend": path, "preview_dir": dir}``. Every result is imported
 with the add-on's importer (one collection each); the preview of a result is a Workbench render of
-that collection alone through the first camera of the first result. Writes ``previews.json``
+that collection alone through the first camera of the first result (Cycles, 16 spp). Writes ``previews.json``
 ({label: png}) beside ITEMS.json and saves the .blend (to a temporary name, then moved into place).
 Used by ``hoi demo``; needs a repository checkout (the add-on is imported from ``addon/``).
 """
@@ -27,6 +27,17 @@ def _exclude(view_layer, coll, excluded: bool) -> None:
         stack.extend(lc.children)
 
 
+def _objects(coll) -> list:
+    """Every object in ``coll`` and its child collections. (``Collection.all_objects`` is avoided:
+    right after an import its cache can hold freed objects in bpy 5.0.1, which segfaults.)"""
+    out, stack = [], [coll]
+    while stack:
+        c = stack.pop()
+        out.extend(c.objects)
+        stack.extend(c.children)
+    return out
+
+
 def main(argv: list[str]) -> int:
     if len(argv) != 1:
         print("usage: python -m render_jobs.preview ITEMS.json", file=sys.stderr)
@@ -48,14 +59,24 @@ def main(argv: list[str]) -> int:
         coll, _ = importer.import_result(path, bpy.context, set_resolution=(not colls))
         coll["hoi_label"] = label
         colls.append((label, coll))
-    cam = next((o for o in colls[0][1].all_objects if o.type == "CAMERA"), None)
+    cam = next((o for o in _objects(colls[0][1]) if o.type == "CAMERA"), None)
     if cam is None:
         print(f"{spec['items'][0][1]}: the first result has no camera to preview through", file=sys.stderr)
         return 1
     scene.camera = cam
-    scene.render.engine = "BLENDER_WORKBENCH"
-    scene.display.shading.light = "STUDIO"
-    scene.display.shading.color_type = "MATERIAL"
+    # Cycles (CPU): Workbench needs an OpenGL context that headless machines may lack
+    scene.render.engine = "CYCLES"
+    scene.cycles.device = "CPU"
+    scene.cycles.samples = 16
+    scene.cycles.use_denoising = False
+    scene.cycles.seed = 0
+    if scene.world is None:
+        scene.world = bpy.data.worlds.new("HOI preview world")
+    scene.world.color = (0.8, 0.8, 0.82)
+    sun = bpy.data.objects.new("HOI preview sun", bpy.data.lights.new("HOI preview sun", "SUN"))
+    sun.data.energy = 3.0
+    sun.matrix_world = cam.matrix_world  # light from the viewer's side
+    scene.collection.objects.link(sun)
     scene.render.resolution_percentage = 100
     scene.render.image_settings.file_format = "PNG"
     out_dir = Path(spec["preview_dir"])
@@ -66,10 +87,10 @@ def main(argv: list[str]) -> int:
         # cameras live in the first collection: keep them, but render only this result's meshes
         if coll != colls[0][1]:
             _exclude(bpy.context.view_layer, colls[0][1], False)
-            for o in colls[0][1].all_objects:
+            for o in _objects(colls[0][1]):
                 o.hide_render = o.type == "MESH" or o.type == "ARMATURE"
         else:
-            for o in colls[0][1].all_objects:
+            for o in _objects(colls[0][1]):
                 o.hide_render = False
         png = out_dir / f"preview_{i:02d}.png"
         scene.render.filepath = str(png)
@@ -77,7 +98,7 @@ def main(argv: list[str]) -> int:
         previews[label] = str(png)
     for _, c in colls:
         _exclude(bpy.context.view_layer, c, False)
-    for o in colls[0][1].all_objects:
+    for o in _objects(colls[0][1]):
         o.hide_render = False
     blend = Path(spec["blend"])
     tmp = blend.with_name(f".{blend.stem}.tmp.blend")

@@ -94,3 +94,15 @@ def view_dir(root, frame_id: str, i: int) -> str:
 
 def textures_dir(root) -> str:
     return os.path.join(os.fspath(root), TEXTURES)
+
+
+def annotations_wTh(annotations: dict, where: str = ANNOTATIONS_JSON):
+    """``wTh`` (4×4 nested list) of a frame's annotations (``annotations["hand"]["wTh"]``).
+
+    The one place that knows where the hand-to-world transform lives in ``annotations.json``.
+    Raises ``KeyError`` naming ``where`` when it is absent.
+    """
+    try:
+        return annotations["hand"]["wTh"]
+    except (KeyError, TypeError):
+        raise KeyError(f"{where}: no hand.wTh") from None

@@ -57,9 +57,12 @@ def _read_wTh(path: Path) -> np.ndarray:
         ann = json.loads(path.read_text())
     except json.JSONDecodeError as e:
         raise InputError(f"{path}: not valid JSON ({e})") from None
-    if "wTh" not in ann:
-        raise InputError(f"{path}: no 'wTh'")
-    T = np.asarray(ann["wTh"], dtype=np.float64)
+    from hoi_core.data.format import annotations_wTh
+
+    try:
+        T = np.asarray(annotations_wTh(ann, str(path)), dtype=np.float64)
+    except KeyError as e:
+        raise InputError(e.args[0]) from None
     if T.shape != (4, 4) or not np.all(np.isfinite(T)):
         raise InputError(f"{path}: wTh must be a finite 4x4 matrix, got shape {T.shape}")
     return T

@@ -177,7 +177,9 @@ class SimObject:
             if not os.path.exists(dst):
                 return []
             pieces, cur = [], []
-            for line in open(dst):
+            with open(dst) as fh:
+                lines = fh.readlines()
+            for line in lines:
                 if line.startswith("o "):
                     if cur:
                         pieces.append(np.array(cur))
@@ -188,11 +190,9 @@ class SimObject:
                 pieces.append(np.array(cur))
         out = []
         for pc in pieces:
-            if len(pc) >= 4:
-                try:
-                    h = trimesh.convex.convex_hull(pc)
-                except Exception:  # degenerate (flat) piece: skip it, it carries no volume
-                    continue
+            # a piece with fewer than 4 points or no volume (flat) carries no collision volume
+            if len(pc) >= 4 and np.linalg.matrix_rank(pc - pc.mean(0), tol=1e-7) == 3:
+                h = trimesh.convex.convex_hull(pc)
                 if h.volume > 1e-9:
                     out.append(np.asarray(h.vertices))
         return out

@@ -228,7 +228,7 @@ def reduced_model(model, zones: HandZones, n_points: int = 900, seed: int = 0):
 
 
 def preclose(sdf: ObjectSDF, model, zones: HandZones, go, tr, hp, betas, normals,
-             closures=np.linspace(0.15, 1.0, 7), offsets=(-0.004, 0.0, 0.008, 0.018, 0.03)):
+             closures=(0.15, 0.29, 0.43, 0.57, 0.72, 0.86, 1.0), offsets=(-0.004, 0.0, 0.008, 0.018, 0.03)):
     """Grid search per candidate over the hand closure (the preset pose ``hp`` scaled by c) and the palm
     distance along the approach normal; keeps the combination whose contact zones are closest
     to the surface without penetrating. Returns new (transl, hand_pose)."""
@@ -266,7 +266,6 @@ class HandProxy:
     """
 
     def __init__(self, model):
-        J_b, tips_b = skeleton.rest_joints()
         segs = skeleton.segments()
         mirror = np.array([1.0, -1.0, 1.0]) if model.side == "left" else np.ones(3)
         if getattr(model, "name", "") == "builtin":
@@ -322,7 +321,7 @@ def _softmin(x: torch.Tensor, tau: float, dim: int = -1) -> torch.Tensor:
 
 
 def optimise(sdf: ObjectSDF, model, zones: HandZones, go, tr, hp, betas, iters: int = 200,
-             side: str = "right", lr: float = 1.0, squeeze: float = 0.001, opp: float = 0.05,
+             side: str = "right", lr: float = 1.0, squeeze: float = 0.001, opp: float = 2.0,
              proxy: HandProxy | None = None, obj_points: np.ndarray | None = None):
     """Adam on (global_orient, transl, hand_pose) of the B candidates; returns numpy arrays."""
     dt = torch.float32
@@ -444,7 +443,7 @@ def _synthesize(object_mesh, n, rng, hand_model, fast, side, betas, n_candidates
     side = getattr(model, "side", side)
     zones = hand_zones(model)
     hand_f = np.asarray(getattr(model, "faces_closed", model.faces))
-    B = n_candidates or (max(6, 2 * n) if fast else max(12, 3 * n))
+    B = n_candidates or (max(8, 2 * n) if fast else max(12, 3 * n))
     iters = iters if iters is not None else (60 if fast else 120)
     be = np.zeros((B, 10)) if betas is None else np.broadcast_to(np.asarray(betas, float), (B, 10)).copy()
 
@@ -475,6 +474,10 @@ def _synthesize(object_mesh, n, rng, hand_model, fast, side, betas, n_candidates
         n_sim = min(B, max(2 * n, 8))
         for b in order[:n_sim]:
             quals[b]["sim_displacement_cm"] = Q.simulation_displacement(sim_obj, HV[b], hand_f) * 100.0
+        if not any(Q.passes(quals[b]) for b in order[:n_sim]):  # none holds yet: try the rest
+            for b in order[n_sim:]:
+                if Q.passes(quals[b], with_sim=False):
+                    quals[b]["sim_displacement_cm"] = Q.simulation_displacement(sim_obj, HV[b], hand_f) * 100.0
         order = sorted(range(B), key=lambda b: _rank_key(quals[b]), reverse=True)
     # diverse selection
     chosen: list[int] = []

@@ -108,8 +108,10 @@ def frame_wTh(frame: Path) -> np.ndarray:
     ann = frame / fmt.ANNOTATIONS_JSON
     if ann.is_file():
         d = _read_json(ann, "annotations")
-        if isinstance(d, dict) and "wTh" in d:
-            return _matrix(d["wTh"], (4, 4), f"{ann}: wTh")
+        try:
+            return _matrix(fmt.annotations_wTh(d, str(ann)), (4, 4), f"{ann}: hand.wTh")
+        except KeyError:
+            pass
     scene = _read_json(frame / fmt.SCENE_JSON, "the frame's SceneSpec")
     try:
         return _matrix(scene["hand"]["wTh"], (4, 4), f"{frame / fmt.SCENE_JSON}: hand.wTh")

@@ -20,7 +20,7 @@ def _frame(root, fid, wTh, broken=False):
     for m, name in ((hand, "hand"), (obj, "object")):
         m.apply_transform(wTh)                                  # stored in the WORLD frame
         m.export(d / "meshes" / f"{name}.ply")
-    ann = {"wTh": wTh.tolist()}
+    ann = {"hand": {"wTh": wTh.tolist()}}
     (d / "annotations.json").write_text("{broken" if broken else json.dumps(ann))
 
 

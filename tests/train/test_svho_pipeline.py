@@ -84,7 +84,7 @@ def test_reconstruct_writes_result(hoi, fake_dataset, trained, tmp_path, capsys)
     assert r.hand is not None or r.object is not None
     assert r.timings["total_s"] > 0 and "torch" in r.versions
     ann = json.loads((frame / "annotations.json").read_text())
-    assert np.allclose(r.wTh, ann["wTh"])
+    assert np.allclose(r.wTh, ann["hand"]["wTh"])
     # the hand-frame mesh lies inside the hand-frame grid cube
     m = r.hand if r.hand is not None else r.object
     assert np.all(np.abs(m.vertices - np.array([0.06, 0, -0.03])) <= 0.16 + 1e-6)
