@@ -26,7 +26,8 @@ SHIPPED_CHECKPOINT = REPO_ROOT / "hoi_core" / "models" / "weights" / "svho_cpu.s
 VIEW_COUNTS = (1, 2, 4, 8)
 
 DEMO_JOB = """\
-# Written by `hoi demo`: one frame, {views} views, an object category unseen in training.
+# Written by `hoi demo`: one frame, {views} views, an object category unseen in training;
+# cameras, lights and rendering as render_jobs/jobs/svho_cpu.toml (the shipped model's training set).
 [job]
 name = "hoi-demo"
 frames = 1
@@ -44,8 +45,8 @@ rig = "dexycb"
 clutter = [0, 1]
 side = "right"
 held_prob = 1.0
-distance = [0.5, 0.8]
-hfov_deg = [30, 40]
+distance = [0.5, 0.9]
+hfov_deg = [30, 45]
 
 [objects]
 categories = [{category}]
@@ -72,7 +73,8 @@ def register(sub) -> None:
     p.add_argument("--seed", type=int, default=3, help="scene seed (default 3)")
     p.add_argument("--category", default="mug",
                    help="object category, unseen in training by default (mug)")
-    p.add_argument("--size", type=int, default=320, help="rendered image size in pixels (default 320)")
+    p.add_argument("--size", type=int, default=192,
+                   help="rendered image size in pixels (default 192, as the shipped model's training set)")
     p.add_argument("--no-blend", action="store_true", help="skip the .blend and the preview renders")
     p.set_defaults(func=run)
 
@@ -87,9 +89,10 @@ def _done(t0: float, extra: str = "") -> None:
 
 
 def _metrics_row(ev: dict, part: str) -> dict:
-    rec = ev.get(part) or {}
-    return {"chamfer_cm2": rec.get("chamfer_cm2"), "fscore": rec.get("fscore", {}),
-            "failed": bool(rec.get("failures"))}
+    """One part's figures from an ``evaluate_paths(..., part="both")`` record (None where it failed)."""
+    failed = [f for f in ev.get("failures", []) if f.get("part") in (part, None)]
+    return {"chamfer_cm2": (ev.get("chamfer_cm2") or {}).get(part), "fscore": (ev.get("fscore") or {}).get(part) or {},
+            "failed": bool(failed), "failures": failed}
 
 
 def run(args) -> int:
@@ -163,7 +166,7 @@ def run(args) -> int:
             if n not in rec_dirs:
                 row.update({"hand": {"failed": True}, "object": {"failed": True}})
             else:
-                ev = evaluate_paths(rec_dirs[n], gt_dir, part="both", align=align, seed=0, progress=False)
+                ev = evaluate_paths(rec_dirs[n], gt_dir, part="both", align=align, seed=0)
                 row.update({"hand": _metrics_row(ev, "hand"), "object": _metrics_row(ev, "object")})
             metrics["rows"].append(row)
     _write_json(out / "metrics.json", metrics)

@@ -198,9 +198,23 @@ class SimObject:
         return out
 
 
+def hand_pieces(hand_v: np.ndarray, labels: np.ndarray, min_points: int = 8) -> list:
+    """Convex pieces of a posed hand: the hull of each part's vertices (a vertex belongs to the
+    part with its largest skinning weight; parts are rigid between joints, and the built-in hand's
+    parts are round cones and a rounded box, i.e. nearly convex). Hasson et al.'s simulation uses a
+    convex decomposition of the hand as well."""
+    hv = np.asarray(hand_v, np.float64)
+    out = []
+    for j in np.unique(labels):
+        pc = hv[labels == j]
+        if len(pc) >= min_points and np.linalg.matrix_rank(pc - pc.mean(0), tol=1e-7) == 3:
+            out.append(pc)
+    return out
+
+
 def simulation_displacement(sim_obj: SimObject, hand_v: np.ndarray, hand_f: np.ndarray,
                             seconds: float = 1.0, gravity=(0.0, 0.0, -9.81), hz: int = 240,
-                            friction: float = 0.8) -> float:
+                            friction: float = 0.8, labels: np.ndarray | None = None) -> float:
     """Displacement (metres) of the object's centre of mass after ``seconds`` of simulation.
 
     The hand is a static concave triangle mesh; the object a dynamic body made of the convex pieces
@@ -215,11 +229,16 @@ def simulation_displacement(sim_obj: SimObject, hand_v: np.ndarray, hand_f: np.n
     try:
         p.setGravity(*gravity, physicsClientId=cid)
         p.setTimeStep(1.0 / hz, physicsClientId=cid)
-        hand_shape = p.createCollisionShape(
-            p.GEOM_MESH, vertices=np.asarray(hand_v, np.float64).tolist(),
-            indices=np.asarray(hand_f, np.int32).reshape(-1).tolist(),
-            flags=p.GEOM_FORCE_CONCAVE_TRIMESH, physicsClientId=cid)
-        hand = p.createMultiBody(0.0, hand_shape, physicsClientId=cid)
+        if labels is None:
+            hand_shape = p.createCollisionShape(
+                p.GEOM_MESH, vertices=np.asarray(hand_v, np.float64).tolist(),
+                indices=np.asarray(hand_f, np.int32).reshape(-1).tolist(),
+                flags=p.GEOM_FORCE_CONCAVE_TRIMESH, physicsClientId=cid)
+            hands = [p.createMultiBody(0.0, hand_shape, physicsClientId=cid)]
+        else:
+            hands = [p.createMultiBody(0.0, p.createCollisionShape(p.GEOM_MESH, vertices=pc.tolist(),
+                                                                   physicsClientId=cid), physicsClientId=cid)
+                     for pc in hand_pieces(hand_v, labels)]
         com = sim_obj.com
         shapes = [p.createCollisionShape(p.GEOM_MESH, vertices=(pc - com).tolist(), physicsClientId=cid)
                   for pc in sim_obj.pieces]
@@ -238,7 +257,7 @@ def simulation_displacement(sim_obj: SimObject, hand_v: np.ndarray, hand_f: np.n
             for li in range(-1, n):
                 for lj in range(li + 1, n):
                     p.setCollisionFilterPair(body, body, li, lj, 0, physicsClientId=cid)
-        for b in (hand, body):
+        for b in hands + [body]:
             for li in range(-1, p.getNumJoints(b, physicsClientId=cid)):
                 p.changeDynamics(b, li, lateralFriction=friction, spinningFriction=0.001,
                                  rollingFriction=0.0001, restitution=0.0, physicsClientId=cid)
