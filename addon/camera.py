@@ -102,3 +102,38 @@ def camera_to_opencv(cam_obj, scene):
                                d.shift_x, d.shift_y, w, h, r.pixel_aspect_x, r.pixel_aspect_y,
                                sensor_height=d.sensor_height)
     return K, cTw, w, h
+
+
+def rigid(matrix) -> np.ndarray:
+    """The rigid part (rotation and translation, scale removed) of a 4x4 object matrix."""
+    M = np.asarray(matrix, dtype=np.float64)
+    U, _, Vt = np.linalg.svd(M[:3, :3])
+    R = U @ Vt
+    if np.linalg.det(R) < 0:  # a mirrored object: keep a proper rotation
+        U[:, -1] *= -1
+        R = U @ Vt
+    out = np.eye(4)
+    out[:3, :3], out[:3, 3] = R, M[:3, 3]
+    return out
+
+
+def camera_view(cam_obj, scene):
+    """(K, cTw, width, height) of one camera as the project stores a view.
+
+    The image size is the camera's own ``hoi_resolution`` (set when a result was imported; every
+    imported camera keeps its view's size and pixel aspect) or else the scene's render size; the
+    object's scale is ignored (a scaled camera still projects like an unscaled one).
+    """
+    r = scene.render
+    res = cam_obj.get("hoi_resolution")
+    if res is not None and len(res) == 2:
+        w, h = int(res[0]), int(res[1])
+    else:
+        w = int(round(r.resolution_x * r.resolution_percentage / 100))
+        h = int(round(r.resolution_y * r.resolution_percentage / 100))
+    asp = cam_obj.get("hoi_pixel_aspect")
+    ax, ay = (float(asp[0]), float(asp[1])) if asp is not None and len(asp) == 2 else (r.pixel_aspect_x, r.pixel_aspect_y)
+    d = cam_obj.data
+    K, cTw = blender_to_opencv(rigid(cam_obj.matrix_world), d.lens, d.sensor_width, d.sensor_fit,
+                               d.shift_x, d.shift_y, w, h, ax, ay, sensor_height=d.sensor_height)
+    return K, cTw, w, h

@@ -209,6 +209,8 @@ def write_job_toml(path: str, s) -> str:
         "[scene]", f"views = {int(s.views)}", f"rig = {q(s.rig)}", f"clutter = [{lo}, {hi}]",
         f"side = {q(s.side)}", "",
         "[objects]", "categories = [" + ", ".join(q(c) for c in cats) + "]", "",
+        "[grasp]", f"fast = {'true' if getattr(s, 'fast_grasp', True) else 'false'}",
+        f"candidates = {int(getattr(s, 'grasp_candidates', 4))}", "",
     ])
     tmp = path + ".tmp"
     with open(tmp, "w", encoding="utf-8") as fh:

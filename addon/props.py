@@ -37,11 +37,29 @@ class HOI_PG_render(bpy.types.PropertyGroup):
     side: EnumProperty(name="Hand", items=SIDES, default="right")
     categories: StringProperty(name="Objects", default="obman",
                                description="Comma-separated categories or groups (obman, unseen, all)")
+    fast_grasp: BoolProperty(name="Fast grasps", default=True,
+                             description="Fast grasp-synthesis settings ([grasp].fast in the job file)")
+    grasp_candidates: IntProperty(name="Grasp candidates", default=4, min=1, max=64,
+                                  description="Grasps synthesised per object; the best-ranked one is used")
     import_first: BoolProperty(name="Import first frame", default=True,
                                description="Import the first rendered frame's ground truth when done")
 
 
+def _wrist_poll(self, obj):
+    return obj.type in ("EMPTY", "ARMATURE")
+
+
 class HOI_PG_reconstruct(bpy.types.PropertyGroup):
+    source: EnumProperty(
+        name="Input",
+        items=[("FRAME", "Frame folder", "A rendered dataset frame (DIR/frames/000000)"),
+               ("SCENE", "Scene cameras", "The scene's cameras that have a background image (the selected "
+                "ones, else all visible), with the wrist frame of an empty or a hand armature")],
+        default="FRAME")
+    wrist: PointerProperty(name="Wrist", type=bpy.types.Object, poll=_wrist_poll,
+                           description="The hand frame wTh: an empty at the wrist (x toward the middle finger, "
+                                       "z dorsal) or a HOI hand armature. Empty: the active object, else the "
+                                       "scene's only 'wrist frame (wTh)'")
     checkpoint: StringProperty(name="Checkpoint", subtype="FILE_PATH",
                                description="SVHO checkpoint (safetensors + JSON config)")
     frame_dir: StringProperty(name="Frame folder", subtype="DIR_PATH",

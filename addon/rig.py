@@ -216,3 +216,33 @@ def joint_positions(arm_obj) -> np.ndarray:
         h = np.array(arm_obj.pose.bones[jn].head)
         out.append(M[:3, :3] @ h + M[:3, 3])
     return np.array(out)
+
+
+def wrist_frame(arm_obj) -> np.ndarray:
+    """``wTh`` (4x4) of a hand armature with MANO-named bones, in its current pose.
+
+    The hand frame is built from the rest joints as ``hoi_core.hand.frames.mTh`` does (origin at
+    the wrist, x toward middle1, z dorsal: ``s * x × (index1 − ring1)``, s = −1 for a left hand)
+    and moved with the wrist bone's pose and the armature object: for the built-in model rig this
+    is the model's ``wTh``; for a joints rig (rest = the stored shape) it is the frame of the
+    stored joints.
+    """
+    from .camera import rigid
+
+    bones = arm_obj.data.bones
+    missing = [n for n in ("wrist", "index1", "middle1", "ring1") if n not in bones]
+    if missing:
+        raise ValueError(f"armature {arm_obj.name!r} has no bone(s) {', '.join(missing)} "
+                         "(a hand rig has MANO's joint names)")
+    J = {n: np.array(bones[n].head_local, dtype=np.float64) for n in ("wrist", "index1", "middle1", "ring1")}
+    s = -1.0 if arm_obj.get("hoi_side", "right") == "left" else 1.0
+    x = J["middle1"] - J["wrist"]
+    x /= np.linalg.norm(x)
+    z = s * np.cross(x, J["index1"] - J["ring1"])
+    z -= x * (z @ x)
+    z /= np.linalg.norm(z)
+    rest = np.eye(4)
+    rest[:3, 0], rest[:3, 1], rest[:3, 2], rest[:3, 3] = x, np.cross(z, x), z, J["wrist"]
+    pb = arm_obj.pose.bones["wrist"]
+    moved = np.array(pb.matrix) @ np.linalg.inv(np.array(bones["wrist"].matrix_local))
+    return rigid(np.array(arm_obj.matrix_world) @ moved @ rest)

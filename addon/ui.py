@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import bpy
 
-from . import core, prefs, process
+from . import core, prefs, process, scene_frame
 from .operators import hand as hand_ops
 from .operators import jobs
 
@@ -58,6 +58,9 @@ class HOI_PT_render(_HOIPanel, bpy.types.Panel):
             col.prop(s, "clutter")
             col.prop(s, "side")
             col.prop(s, "categories")
+            col = layout.column(align=True)
+            col.prop(s, "fast_grasp")
+            col.prop(s, "grasp_candidates")
             py, why = process.toolkit_python(getattr(prefs.get(context), "python_path", ""))
             if py is None:
                 layout.label(text="Set the Toolkit Python in the preferences", icon="INFO")
@@ -77,8 +80,14 @@ class HOI_PT_reconstruct(_HOIPanel, bpy.types.Panel):
         layout.use_property_split = True
         layout.use_property_decorate = False
         layout.prop(s, "checkpoint")
-        layout.prop(s, "frame_dir")
-        layout.prop(s, "views")
+        layout.prop(s, "source")
+        if s.source == "SCENE":
+            layout.prop(s, "wrist")
+            n = len(scene_frame.scene_cameras(context))
+            layout.label(text=f"{n} camera(s) with a background image", icon="CAMERA_DATA" if n else "ERROR")
+        else:
+            layout.prop(s, "frame_dir")
+            layout.prop(s, "views")
         layout.prop(s, "out_dir")
         layout.operator("hoi.reconstruct", icon="MESH_MONKEY")
 

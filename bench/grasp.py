@@ -51,12 +51,20 @@ def user_meshes():
     return out
 
 
-def run_one(obj: ObjectMesh, n: int, seed: int, baseline: bool):
+def run_one(obj: ObjectMesh, n: int, seed: int, baseline: bool, shell: bool = False):
     t = time.perf_counter()
     kw = dict(iters=0) if baseline else {}
     gs = synthesize_grasps(obj, n=n, rng=seed, **kw)
     dt = (time.perf_counter() - t) / n
-    return gs[0].quality, dt
+    q = dict(gs[0].quality)
+    if shell:  # the best grasp re-simulated with the hand as one concave shell (the old protocol)
+        from hoi_core.grasp import quality as Q
+        from hoi_core.hand import HandModel
+
+        hf = HandModel.builtin(gs[0].side).faces_closed
+        q["sim_shell_cm"] = Q.simulation_displacement(Q.SimObject(obj.vertices, obj.faces),
+                                                      gs[0].vertices.astype(np.float64), hf) * 100.0
+    return q, dt
 
 
 def main(argv=None):
@@ -67,6 +75,8 @@ def main(argv=None):
     ap.add_argument("--no-baseline", action="store_true")
     ap.add_argument("--no-user", action="store_true", help="skip the user:* meshes")
     ap.add_argument("--user", action="store_true", help="add the user:* meshes to --categories")
+    ap.add_argument("--shell", action="store_true",
+                    help="also re-simulate each best grasp with the hand as one concave shell (old protocol)")
     args = ap.parse_args(argv)
     cats = list(CATEGORIES) if args.categories == "all" else [c for c in args.categories.split(",") if c]
     rows = []
@@ -74,11 +84,14 @@ def main(argv=None):
                                     for c in cats]
     if not args.no_user and (args.categories == "all" or args.user):
         objs += [(k, [v]) for k, v in user_meshes().items()]
+    import os
+
+    load0 = os.getloadavg()
     all_ok, all_ok_b, all_t = [], [], []
     for cat, lst in objs:
         res, res_b = [], []
         for i, o in enumerate(lst):
-            res.append(run_one(o, args.n, i, False))
+            res.append(run_one(o, args.n, i, False, shell=args.shell))
             if not args.no_baseline:
                 res_b.append(run_one(o, args.n, i, True))
             print(f"  {cat} #{i}: pass={res[-1][0]['passes_goals']} "
@@ -98,6 +111,8 @@ def main(argv=None):
             "sim": statistics.median(q.get("sim_displacement_cm", float("nan")) for q in qs),
             "t": statistics.median(t for _, t in res),
         }
+        if args.shell:
+            row["shell"] = statistics.median(q["sim_shell_cm"] for q in qs)
         if res_b:
             okb = [q["passes_goals"] for q, _ in res_b]
             all_ok_b += okb
@@ -109,19 +124,28 @@ def main(argv=None):
           f"sim displacement <= {GOALS['sim_displacement_cm']} cm; {args.n} grasps per object, best one scored")
     hdr = (f"{'category':<22}{'obj':>4}{'success%':>9}{'pen mm':>8}{'vol cm3':>8}{'regions':>8}"
            f"{'dist mm':>8}{'sim cm':>8}{'s/grasp':>8}")
+    if args.shell:
+        hdr += f"{'shell cm':>9}"
     if not args.no_baseline:
         hdr += f"{'| init-only success%':>21}{'sim cm':>8}"
     print(hdr)
     for r in rows:
         line = (f"{r['category']:<22}{r['objects']:>4}{r['success']:>9.0f}{r['pen']:>8.2f}{r['vol']:>8.2f}"
                 f"{r['reg']:>8.1f}{r['dist']:>8.2f}{r['sim']:>8.2f}{r['t']:>8.1f}")
+        if "shell" in r:
+            line += f"{r['shell']:>9.2f}"
         if "success_b" in r:
             line += f"{r['success_b']:>21.0f}{r['sim_b']:>8.2f}"
         print(line)
     tail = f"{'all':<22}{len(all_ok):>4}{np.mean(all_ok) * 100:>9.0f}{'':>48}{statistics.median(all_t):>8.1f}"
+    if args.shell:
+        tail += f"{'':>9}"
     if all_ok_b:
         tail += f"{np.mean(all_ok_b) * 100:>21.0f}"
     print(tail)
+    load1 = os.getloadavg()
+    print(f"load average (1/5/15 min) at start {load0[0]:.2f}/{load0[1]:.2f}/{load0[2]:.2f}, at end "
+          f"{load1[0]:.2f}/{load1[1]:.2f}/{load1[2]:.2f} on {os.cpu_count()} CPUs; torch threads 1")
     return 0
 
 

@@ -91,7 +91,7 @@ def main(argv=None):
         rows.append((B, t_ours, t_base, err))
     print(f"hand forward, CPU, torch {torch.__version__}, {torch.get_num_threads()} threads, "
           f"V={m.num_vertices}, float32, median of repeats")
-    print(f"| batch | ours (ms) | manopth-style dense LBS (ms) | speed-up | max |diff| (m) |")
+    print("| batch | ours (ms) | manopth-style dense LBS (ms) | speed-up | max |diff| (m) |")
     print("|---:|---:|---:|---:|---:|")
     for B, a, b, e in rows:
         print(f"| {B} | {a * 1e3:.2f} | {b * 1e3:.2f} | {b / a:.2f}x | {e:.1e} |")

@@ -66,8 +66,8 @@ def main(argv=None):
         rows.append((R, t_ours, t_pcu, t_igl, best / t_ours, err, mism, int(sure.sum()), outside_ok))
         print(f"  done {R}: ours {t_ours:.3f}s pcu {t_pcu:.3f}s igl {t_igl:.3f}s", flush=True)
     print()
-    print(f"| res | ours (s) | pcu (s) | libigl (s) | speed-up vs faster | max band err (voxel) | "
-          f"sign mismatches vs pcu | clipped outside band |")
+    print("| res | ours (s) | pcu (s) | libigl (s) | speed-up vs faster | max band err (voxel) | "
+          "sign mismatches vs pcu | clipped outside band |")
     print("|---|---|---|---|---|---|---|---|")
     for R, a, b, c, sp, err, mism, n, ok in rows:
         print(f"| {R}³ | {a:.3f} | {b:.3f} | {c:.3f} | {sp:.1f}x | {err:.4f} | {mism} / {n} | {ok} |")

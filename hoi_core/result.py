@@ -41,10 +41,8 @@ as a Result), :func:`read_ply` (the small PLY reader ``from_frame`` uses).
 from __future__ import annotations
 
 import json
-import math
 import os
 import shutil
-import struct
 import tempfile
 import time
 from dataclasses import dataclass, field

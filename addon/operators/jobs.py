@@ -11,12 +11,13 @@ from __future__ import annotations
 import glob
 import os
 import re
+import shutil
 import tempfile
 import time
 
 import bpy
 
-from .. import core, prefs, process
+from .. import core, prefs, process, scene_frame
 from . import import_result
 
 _RUNNING: dict = {"job": None}  # one background job at a time
@@ -48,40 +49,64 @@ def _redraw(context) -> None:
             area.tag_redraw()
 
 
-class _JobOperator:
-    """Mixin: subclasses define ``label``, ``start(context) -> BackgroundJob`` and
-    ``finish(context, job) -> set``."""
+class JobRun:
+    """One background job from start to import: the state the modal operator's timer drives.
 
-    label = "HOI job"
-    _timer = None
-    _job = None
+    ``handle(context, event_type)`` is the whole body of the modal callback (``"TIMER"`` polls
+    the child, updates ``window_manager.hoi_job``, the status bar and the progress cursor;
+    ``"ESC"`` or the panel's Cancel stops it) and returns the operator's final result once the
+    job has ended (None while it runs). ``finish(context, run)`` imports the output of a job that
+    succeeded; ``cleanup`` folders are removed when the run ends, whatever the outcome; when it
+    failed or was cancelled ``result_dir`` (with the result writer's ``.NAME.tmp-*`` folders beside
+    it, and ``made_parent`` when that is left empty) is removed too. Reports go to ``report`` (the
+    operator's ``self.report``) and are kept in ``reports``.
+    """
 
-    @classmethod
-    def poll(cls, context):
-        return _RUNNING["job"] is None
+    def __init__(self, label: str, job, finish=None, cleanup=(), output: str = "", result_dir: str = "",
+                 made_parent: str = "", report=None):
+        self.label, self.job, self._finish, self.output = label, job, finish, output
+        self.cleanup = list(cleanup)
+        self.result_dir, self.made_parent = result_dir, made_parent
+        self.imported: str | None = None
+        self.reports: list[tuple[str, str]] = []
+        self.progress_seen: list[float] = []
+        self.result: set | None = None
+        self._report_fn = report
+        self._timer = None
 
-    def _begin(self, context) -> bool:
+    def report(self, kind: set, msg: str) -> None:
+        self.reports.append((next(iter(kind)), msg))
+        if self._report_fn is not None:
+            self._report_fn(kind, msg)
+
+    # -- life cycle ------------------------------------------------------------------------------
+    def begin(self, context) -> None:
         if _RUNNING["job"] is not None:
-            self.report({"ERROR"}, "Another HOI job is running; cancel it first")
-            return False
-        try:
-            self._job = self.start(context)
-        except (UserError, OSError, RuntimeError) as e:
-            self.report({"ERROR"}, str(e))
-            return False
-        _RUNNING["job"] = self._job
+            self.job.cancel()
+            self._remove_temp(failed=True)
+            raise UserError("Another HOI job is running; cancel it first")
+        _RUNNING["job"] = self
         st = context.window_manager.hoi_job
         st.running, st.kind, st.progress, st.cancel_requested = True, self.label, 0.0, False
         st.message = "starting"
-        self.report({"INFO"}, f"{self.label}: " + " ".join(self._job.argv))
-        return True
+        self.report({"INFO"}, f"{self.label}: " + " ".join(self.job.argv))
 
-    def _step(self, context) -> None:
-        job = self._job
+    def add_timer(self, context, interval: float = 0.25) -> None:
+        wm = context.window_manager
+        self._timer = wm.event_timer_add(interval, window=context.window)
+        try:
+            wm.progress_begin(0, 100)
+        except (AttributeError, RuntimeError):
+            pass
+
+    def step(self, context) -> None:
+        job = self.job
         job.poll()
         st = context.window_manager.hoi_job
         if job.progress is not None:
             st.progress = job.progress
+            if not self.progress_seen or self.progress_seen[-1] != job.progress:
+                self.progress_seen.append(job.progress)
         last = job.lines[-1] if job.lines else "running"
         st.message = last[-120:]
         pct = f"{100 * job.progress:.0f}%" if job.progress is not None else "..."
@@ -92,6 +117,30 @@ class _JobOperator:
             except (AttributeError, RuntimeError):
                 pass
         _redraw(context)
+
+    def handle(self, context, event_type: str) -> set | None:
+        """The modal callback: returns the operator's result when the job has ended, else None."""
+        st = context.window_manager.hoi_job
+        if event_type == "ESC" or st.cancel_requested:
+            self.job.cancel()
+            return self.conclude(context)
+        if event_type != "TIMER":
+            return None
+        self.step(context)
+        if self.job.done:
+            self.job.poll()
+            return self.conclude(context)
+        return None
+
+    def run_to_end(self, context) -> set:
+        """Scripts and background mode: wait for the job (Ctrl C cancels it)."""
+        try:
+            while self.job.wait(0.25) is None:
+                self.step(context)
+            self.step(context)
+        except KeyboardInterrupt:
+            self.job.cancel()
+        return self.conclude(context)
 
     def _end(self, context) -> None:
         wm = context.window_manager
@@ -105,76 +154,212 @@ class _JobOperator:
         _status(context, None)
         st = wm.hoi_job
         st.running, st.cancel_requested = False, False
-        _RUNNING["job"] = None
+        if _RUNNING["job"] is self:
+            _RUNNING["job"] = None
         _redraw(context)
 
-    def _conclude(self, context) -> set:
-        job = self._job
+    def _remove_temp(self, failed: bool) -> None:
+        for d in self.cleanup:
+            shutil.rmtree(d, ignore_errors=True)
+        self.cleanup = []
+        if failed and self.result_dir:
+            parent, name = os.path.split(self.result_dir)
+            shutil.rmtree(self.result_dir, ignore_errors=True)
+            for d in glob.glob(os.path.join(glob.escape(parent), glob.escape(f".{name}.tmp-") + "*")):
+                shutil.rmtree(d, ignore_errors=True)
+            if self.made_parent:
+                try:
+                    os.rmdir(self.made_parent)  # only when empty
+                except OSError:
+                    pass
+
+    def conclude(self, context) -> set:
+        job = self.job
         self._end(context)
+        st = context.window_manager.hoi_job
         if job.cancelled:
-            context.window_manager.hoi_job.message = "cancelled"
+            self._remove_temp(failed=True)
+            st.message = "cancelled"
             self.report({"WARNING"}, f"{self.label} cancelled")
-            return {"CANCELLED"}
-        if job.returncode != 0:
+            self.result = {"CANCELLED"}
+        elif job.returncode != 0:
+            self._remove_temp(failed=True)
             msg = job.error_summary()
-            context.window_manager.hoi_job.message = f"failed: {msg}"[:200]
+            st.message = f"failed: {msg}"[:200]
             self.report({"ERROR"}, f"{self.label} failed (exit {job.returncode}): {msg}")
-            return {"CANCELLED"}
-        context.window_manager.hoi_job.progress = 1.0
+            self.result = {"CANCELLED"}
+        else:
+            st.progress = 1.0
+            try:
+                self.result = self._finish(context, self) if self._finish is not None else {"FINISHED"}
+            except Exception as e:  # the job ran; importing its output failed
+                self.report({"ERROR"}, f"{self.label} finished but importing its output failed: {e}")
+                self.result = {"CANCELLED"}
+            finally:
+                self._remove_temp(failed=False)
+            st.message = "done" if self.result == {"FINISHED"} else st.message
+        return self.result
+
+
+class _JobOperator:
+    """Mixin: subclasses define ``start(context) -> JobRun`` (raising UserError for bad input)."""
+
+    _run = None
+
+    @classmethod
+    def poll(cls, context):
+        return _RUNNING["job"] is None
+
+    def _begin(self, context) -> bool:
+        if _RUNNING["job"] is not None:
+            self.report({"ERROR"}, "Another HOI job is running; cancel it first")
+            return False
         try:
-            return self.finish(context, job)
-        except Exception as e:  # the job ran; importing its output failed
-            self.report({"ERROR"}, f"{self.label} finished but importing its output failed: {e}")
-            return {"CANCELLED"}
+            run = self.start(context)
+            run._report_fn = self.report
+            run.begin(context)
+        except (UserError, OSError, RuntimeError) as e:
+            self.report({"ERROR"}, str(e))
+            return False
+        self._run = run
+        return True
 
     # -- UI: modal with a timer ----------------------------------------------------------------
     def invoke(self, context, event):
         if not self._begin(context):
             return {"CANCELLED"}
-        wm = context.window_manager
-        self._timer = wm.event_timer_add(0.25, window=context.window)
-        try:
-            wm.progress_begin(0, 100)
-        except (AttributeError, RuntimeError):
-            pass
-        wm.modal_handler_add(self)
+        self._run.add_timer(context)
+        context.window_manager.modal_handler_add(self)
         return {"RUNNING_MODAL"}
 
     def modal(self, context, event):
-        st = context.window_manager.hoi_job
-        if event.type == "ESC" or st.cancel_requested:
-            self._job.cancel()
-            return self._conclude(context)
-        if event.type != "TIMER":
-            return {"PASS_THROUGH"}
-        self._step(context)
-        if self._job.done:
-            self._job.poll()
-            return self._conclude(context)
-        return {"PASS_THROUGH"}
+        result = self._run.handle(context, event.type)
+        return {"PASS_THROUGH"} if result is None else result
 
     # -- scripts / background mode: run to completion --------------------------------------------
     def execute(self, context):
         if not self._begin(context):
             return {"CANCELLED"}
-        try:
-            while self._job.wait(0.25) is None:
-                self._step(context)
-            self._step(context)
-        except KeyboardInterrupt:
-            self._job.cancel()
-        return self._conclude(context)
+        return self._run.run_to_end(context)
 
 
-def _import_folder(op, context, path: str) -> set:
+def _import_folder(run: JobRun, context, path: str) -> set:
     try:
         done = import_result.import_paths(context, [path])
     except core.result().InputError as e:
-        op.report({"ERROR"}, f"Import of {path} failed: {e}")
+        run.report({"ERROR"}, f"Import of {path} failed: {e}")
         return {"CANCELLED"}
     coll, messages = done[0]
-    op.report({"INFO"}, f"Imported {coll.name}: " + "; ".join(messages or ["ok"]))
+    run.imported = coll.name
+    run.report({"INFO"}, f"Imported {coll.name}: " + "; ".join(messages or ["ok"]))
     return {"FINISHED"}
+
+
+def _finish_render(context, run: JobRun) -> set:
+    frames = sorted(d for d in glob.glob(os.path.join(run.output, "frames", "*"))
+                    if os.path.isdir(d) and not os.path.basename(d).startswith("."))
+    run.report({"INFO"}, f"Rendered {len(frames)} frame(s) into {run.output}")
+    if frames and context.scene.hoi.render.import_first:
+        return _import_folder(run, context, frames[0])
+    return {"FINISHED"}
+
+
+def start_render(context) -> JobRun:
+    """The panel's render job (not begun): a planned folder rendered by the bundled renderer, or
+    ``hoi render`` of a job file written from the settings (temporary, removed at the end)."""
+    s = context.scene.hoi.render
+    if s.mode == "PLANNED":
+        planned = _abs(s.planned_dir)
+        if not os.path.isfile(os.path.join(planned, "plan.json")):
+            raise UserError(f"Planned folder {planned or '(empty)'}: no plan.json (run `hoi plan` first)")
+        argv, pypath = process.render_command(planned, bpy.app.binary_path, core.toolkit_root())
+        return JobRun("HOI render", process.BackgroundJob(argv, pythonpath=pypath), _finish_render, output=planned)
+    out = _abs(s.output_dir)
+    if not out:
+        raise UserError("Choose an output folder for the dataset")
+    py, why = process.toolkit_python(getattr(prefs.get(context), "python_path", ""))
+    if py is None:
+        raise UserError(f"Cannot plan scenes: {why}")
+    os.makedirs(out, exist_ok=True)
+    job_dir = tempfile.mkdtemp(prefix="hoi-job-")
+    try:
+        toml = process.write_job_toml(os.path.join(job_dir, "job.toml"), s)
+        job = process.BackgroundJob([py, "-m", "hoi_core", "render", toml, "--out", out])
+    except BaseException:
+        shutil.rmtree(job_dir, ignore_errors=True)
+        raise
+    # the dataset folder is kept on cancel: `hoi render` resumes where it stopped
+    return JobRun("HOI render", job, _finish_render, cleanup=[job_dir], output=out)
+
+
+_VIEWS = re.compile(r"^\s*\d+\s*(,\s*\d+\s*)*$")
+
+
+def _finish_reconstruct(context, run: JobRun) -> set:
+    return _import_folder(run, context, run.output)
+
+
+def _results_root(context) -> str:
+    blend = bpy.data.filepath
+    base = os.path.dirname(os.path.abspath(blend)) if blend else tempfile.gettempdir()
+    return os.path.join(base, "hoi-results")
+
+
+def start_reconstruct(context) -> JobRun:
+    """The panel's reconstruct job (not begun): ``hoi reconstruct`` of a frame folder, or of a
+    temporary frame written from the scene's cameras (:mod:`scene_frame`, removed at the end)."""
+    s = context.scene.hoi.reconstruct
+    ckpt = _abs(s.checkpoint)
+    if not s.checkpoint or not os.path.exists(ckpt):
+        raise UserError(f"Checkpoint {ckpt or '(empty)'} does not exist")
+    py, why = process.toolkit_python(getattr(prefs.get(context), "python_path", ""))
+    if py is None:
+        raise UserError(f"Cannot reconstruct: {why}")
+    out = _abs(s.out_dir).rstrip(os.sep)
+    stamp = time.strftime("%H%M%S")
+    temp = []
+    if s.source == "SCENE":
+        tmp = tempfile.mkdtemp(prefix="hoi-scene-frame-")
+        temp.append(tmp)
+        frame = os.path.join(tmp, "scene")
+        try:
+            info = scene_frame.write_frame(context, frame, wrist=s.wrist)
+        except scene_frame.SceneFrameError as e:
+            shutil.rmtree(tmp, ignore_errors=True)
+            raise UserError(f"Reconstruct from scene cameras: {e}") from None
+        except BaseException:
+            shutil.rmtree(tmp, ignore_errors=True)
+            raise
+        views = ",".join(str(i) for i in range(len(info["cameras"])))
+        out = out or os.path.join(_results_root(context), f"scene-{len(info['cameras'])}cams-{stamp}")
+    else:
+        frame = _abs(s.frame_dir).rstrip(os.sep)
+        if not import_result.is_frame_dir(frame):
+            raise UserError(f"Frame folder {frame or '(empty)'}: expected scene.json and views/ inside")
+        if not _VIEWS.match(s.views):
+            raise UserError(f"Views {s.views!r}: expected comma-separated indices such as 0,2,5")
+        views = ",".join(v.strip() for v in s.views.split(","))
+        if not out:
+            dataset = os.path.dirname(os.path.dirname(frame))
+            out = os.path.join(dataset + "-results", f"{os.path.basename(frame)}-v{views.replace(',', '-')}-{stamp}")
+    if os.path.isdir(out) and os.listdir(out):
+        for t in temp:
+            shutil.rmtree(t, ignore_errors=True)
+        raise UserError(f"Result folder {out} is not empty: choose another one")
+    parent = os.path.dirname(out)
+    made_parent = not os.path.isdir(parent)
+    try:
+        os.makedirs(parent, exist_ok=True)
+        job = process.BackgroundJob([py, "-m", "hoi_core", "reconstruct", frame, "--views", views,
+                                     "--checkpoint", ckpt, "--out", out])
+    except BaseException:
+        for t in temp:
+            shutil.rmtree(t, ignore_errors=True)
+        raise
+    # a cancelled or failed job leaves no result: its folder (absent or empty before), the result
+    # writer's temporary folders beside it and a results folder made for it are removed
+    return JobRun("HOI reconstruct", job, _finish_reconstruct, cleanup=temp, output=out,
+                  result_dir=out, made_parent=parent if made_parent else "")
 
 
 class HOI_OT_render_dataset(_JobOperator, bpy.types.Operator):
@@ -183,74 +368,20 @@ class HOI_OT_render_dataset(_JobOperator, bpy.types.Operator):
     bl_idname = "hoi.render_dataset"
     bl_label = "Render Dataset"
     bl_options = {"REGISTER", "UNDO"}
-    label = "HOI render"
 
     def start(self, context):
-        s = context.scene.hoi.render
-        if s.mode == "PLANNED":
-            planned = _abs(s.planned_dir)
-            if not os.path.isfile(os.path.join(planned, "plan.json")):
-                raise UserError(f"Planned folder {planned or '(empty)'}: no plan.json (run `hoi plan` first)")
-            argv, pypath = process.render_command(planned, bpy.app.binary_path, core.toolkit_root())
-            self.output = planned
-            return process.BackgroundJob(argv, pythonpath=pypath)
-        out = _abs(s.output_dir)
-        if not out:
-            raise UserError("Choose an output folder for the dataset")
-        py, why = process.toolkit_python(getattr(prefs.get(context), "python_path", ""))
-        if py is None:
-            raise UserError(f"Cannot plan scenes: {why}")
-        os.makedirs(out, exist_ok=True)
-        job_dir = tempfile.mkdtemp(prefix="hoi-job-")
-        toml = process.write_job_toml(os.path.join(job_dir, "job.toml"), s)
-        self.output = out
-        return process.BackgroundJob([py, "-m", "hoi_core", "render", toml, "--out", out])
-
-    def finish(self, context, job):
-        frames = sorted(d for d in glob.glob(os.path.join(self.output, "frames", "*"))
-                        if os.path.isdir(d) and not os.path.basename(d).startswith("."))
-        self.report({"INFO"}, f"Rendered {len(frames)} frame(s) into {self.output}")
-        if frames and context.scene.hoi.render.import_first:
-            return _import_folder(self, context, frames[0])
-        return {"FINISHED"}
-
-
-_VIEWS = re.compile(r"^\s*\d+\s*(,\s*\d+\s*)*$")
+        return start_render(context)
 
 
 class HOI_OT_reconstruct(_JobOperator, bpy.types.Operator):
-    """Reconstruct hand and object from the chosen views of a frame (hoi reconstruct) and import it"""
+    """Reconstruct hand and object from a frame's views or the scene's cameras (hoi reconstruct) and import it"""
 
     bl_idname = "hoi.reconstruct"
     bl_label = "Reconstruct"
     bl_options = {"REGISTER", "UNDO"}
-    label = "HOI reconstruct"
 
     def start(self, context):
-        s = context.scene.hoi.reconstruct
-        ckpt, frame = _abs(s.checkpoint), _abs(s.frame_dir).rstrip(os.sep)
-        if not os.path.exists(ckpt) or not s.checkpoint:
-            raise UserError(f"Checkpoint {ckpt or '(empty)'} does not exist")
-        if not import_result.is_frame_dir(frame):
-            raise UserError(f"Frame folder {frame or '(empty)'}: expected scene.json and views/ inside")
-        if not _VIEWS.match(s.views):
-            raise UserError(f"Views {s.views!r}: expected comma-separated indices such as 0,2,5")
-        views = ",".join(v.strip() for v in s.views.split(","))
-        out = _abs(s.out_dir)
-        if not out:
-            dataset = os.path.dirname(os.path.dirname(frame))
-            out = os.path.join(dataset + "-results",
-                               f"{os.path.basename(frame)}-v{views.replace(',', '-')}-{time.strftime('%H%M%S')}")
-        py, why = process.toolkit_python(getattr(prefs.get(context), "python_path", ""))
-        if py is None:
-            raise UserError(f"Cannot reconstruct: {why}")
-        os.makedirs(os.path.dirname(out), exist_ok=True)
-        self.output = out
-        return process.BackgroundJob([py, "-m", "hoi_core", "reconstruct", frame, "--views", views,
-                                      "--checkpoint", ckpt, "--out", out])
-
-    def finish(self, context, job):
-        return _import_folder(self, context, self.output)
+        return start_reconstruct(context)
 
 
 class HOI_OT_cancel_job(bpy.types.Operator):
@@ -277,9 +408,10 @@ def register():
 
 
 def unregister():
-    job = _RUNNING["job"]
-    if job is not None:  # never leave a child process behind
-        job.cancel()
+    run = _RUNNING["job"]
+    if run is not None:  # never leave a child process (or its temporary folders) behind
+        run.job.cancel()
+        run._remove_temp(failed=True)
         _RUNNING["job"] = None
     for c in reversed(CLASSES):
         bpy.utils.unregister_class(c)

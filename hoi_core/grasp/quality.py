@@ -46,13 +46,18 @@ def region_of_part() -> np.ndarray:
     return out
 
 
-def intersection_volume(hand_v, hand_f, obj_v, obj_f, s_hand=None, pitch: float = 0.001) -> float:
+def intersection_volume(hand_v, hand_f, obj_v, obj_f, s_hand=None, pitch: float = 0.001,
+                        sdf=None) -> float:
     """Volume (m³) inside both closed meshes, counted on a ``pitch`` voxel grid.
 
     Only voxels within 1.2 cm of a hand vertex that is within 2 mm of the object (or inside it)
     can be in both meshes as long as no hand part is more than 1.2 cm thick beyond its contacts,
     so the grid is restricted to them; each is then classified exactly (winding number) against
     both meshes.
+
+    sdf: an optional :class:`~hoi_core.grasp.sdf_grid.ObjectSDF` of the object: voxels whose grid
+    value is farther from zero than the grid's interpolation error bound (0.75 pitch + 0.1 mm,
+    checked in tests/grasp) are classified by it, only the others exactly (same result, faster).
     """
     from scipy.spatial import cKDTree
 
@@ -68,13 +73,24 @@ def intersection_volume(hand_v, hand_f, obj_v, obj_f, s_hand=None, pitch: float 
         return 0.0
     ax = [np.arange(lo[i] + pitch / 2, hi[i], pitch) for i in range(3)]
     if np.prod([len(a) for a in ax]) > 8_000_000:
-        return intersection_volume(hand_v, hand_f, obj_v, obj_f, s_hand, pitch * 2)
+        return intersection_volume(hand_v, hand_f, obj_v, obj_f, s_hand, pitch * 2, sdf)
     q = np.stack(np.meshgrid(*ax, indexing="ij"), -1).reshape(-1, 3)
     d, _ = cKDTree(pts).query(q, distance_upper_bound=0.012)
     q = q[np.isfinite(d)]
     if len(q) == 0:
         return 0.0
-    in_obj = exact_sdf(q, obj_v, obj_f) < 0
+    if sdf is not None:
+        import torch
+
+        with torch.no_grad():
+            g = sdf(torch.from_numpy(q)).double().numpy()
+        bound = 0.75 * sdf.pitch + 1e-4
+        in_obj = g < -bound
+        band = np.abs(g) <= bound
+        if band.any():
+            in_obj[band] = exact_sdf(q[band], obj_v, obj_f) < 0
+    else:
+        in_obj = exact_sdf(q, obj_v, obj_f) < 0
     if not in_obj.any():
         return 0.0
     in_hand = exact_sdf(q[in_obj], hand_v, hand_f) < 0
@@ -198,15 +214,60 @@ class SimObject:
         return out
 
 
-def hand_pieces(hand_v: np.ndarray, labels: np.ndarray, min_points: int = 8) -> list:
-    """Convex pieces of a posed hand: the hull of each part's vertices (a vertex belongs to the
-    part with its largest skinning weight; parts are rigid between joints, and the built-in hand's
-    parts are round cones and a rounded box, i.e. nearly convex). Hasson et al.'s simulation uses a
-    convex decomposition of the hand as well."""
+def hand_clusters(labels: np.ndarray, rest_vertices: np.ndarray, faces: np.ndarray,
+                  tol: float = 0.0015, max_depth: int = 4, seed: int = 0) -> np.ndarray:
+    """(V,) piece index of each hand vertex for :func:`hand_pieces`.
+
+    Starts from the parts (the joint with the largest skinning weight: rigid between joints) and
+    splits a part in two (k-means on position and normal, rest pose) while the convex hull of its
+    vertices reaches more than ``tol`` outside the closed hand surface (the palm hollow, the thenar
+    fold), so that the convex pieces hug the real surface.
+    """
+    import trimesh
+    from scipy.cluster.vq import kmeans2
+
+    labels = np.asarray(labels)
+    rv = np.asarray(rest_vertices, np.float64)
+    rf = np.asarray(faces, np.int64)
+    m = trimesh.Trimesh(rv, rf, process=False)
+    nrm = np.asarray(m.vertex_normals)
+    feat = np.concatenate([rv, 0.02 * nrm], 1)
+    rng = np.random.default_rng(seed)
+
+    def bulge(idx):
+        pc = rv[idx]
+        if len(pc) < 8 or np.linalg.matrix_rank(pc - pc.mean(0), tol=1e-7) < 3:
+            return 0.0
+        h = trimesh.convex.convex_hull(pc)
+        # random points in the hull (barycentric mixes of its vertices + its vertices)
+        q, _ = trimesh.sample.sample_surface(h, 600, seed=int(rng.integers(2**31)))
+        return float(exact_sdf(q, rv, rf).max())
+
+    out = np.zeros(len(labels), np.int64)
+    pieces = []
+    stack = [(np.nonzero(labels == j)[0], 0) for j in np.unique(labels)]
+    while stack:
+        idx, depth = stack.pop()
+        if depth < max_depth and len(idx) >= 32 and bulge(idx) > tol:
+            _c, lab = kmeans2(feat[idx], 2, seed=np.random.default_rng(int(idx[0]) + depth), minit="++")
+            if 0 < lab.sum() < len(lab):
+                stack += [(idx[lab == 0], depth + 1), (idx[lab == 1], depth + 1)]
+                continue
+        pieces.append(idx)
+    for k, idx in enumerate(pieces):
+        out[idx] = k
+    return out
+
+
+def hand_pieces(hand_v: np.ndarray, pieces: np.ndarray, min_points: int = 8) -> list:
+    """Convex pieces of a posed hand: the vertex sets of ``pieces`` (:func:`hand_clusters`; each
+    lies within one rigid part, so its hull follows the part) for convex collision shapes. The
+    built-in hand's parts are round cones and a rounded box, i.e. nearly convex; Hasson et al.'s
+    simulation uses a convex decomposition of the hand as well."""
     hv = np.asarray(hand_v, np.float64)
     out = []
-    for j in np.unique(labels):
-        pc = hv[labels == j]
+    for j in np.unique(pieces):
+        pc = hv[pieces == j]
         if len(pc) >= min_points and np.linalg.matrix_rank(pc - pc.mean(0), tol=1e-7) == 3:
             out.append(pc)
     return out
@@ -214,14 +275,23 @@ def hand_pieces(hand_v: np.ndarray, labels: np.ndarray, min_points: int = 8) -> 
 
 def simulation_displacement(sim_obj: SimObject, hand_v: np.ndarray, hand_f: np.ndarray,
                             seconds: float = 1.0, gravity=(0.0, 0.0, -9.81), hz: int = 240,
-                            friction: float = 0.8, labels: np.ndarray | None = None) -> float:
+                            friction: float = 0.8, pieces: np.ndarray | None = None,
+                            early_exit: bool = True) -> float:
     """Displacement (metres) of the object's centre of mass after ``seconds`` of simulation.
 
-    The hand is a static concave triangle mesh; the object a dynamic body made of the convex pieces
-    of ``sim_obj`` with mass density 500 kg/m³, starting at rest in the grasp. Gravity is along
-    -z of the object frame (the object is lifted upright as it stood on the table). Friction
-    coefficient ``friction`` (hand and object), 240 Hz steps. This is the protocol of Hasson et
-    al. / GraspTTA / G-HOP up to their unstated choices (duration, friction, gravity axis).
+    The hand is static: with ``pieces`` (:func:`hand_clusters`, what grasp synthesis uses) a set
+    of convex pieces, the hulls of the posed vertices of each piece; without, one concave triangle
+    mesh (``GEOM_FORCE_CONCAVE_TRIMESH``: a thin shell, through which pybullet lets convex objects
+    tunnel — we measured grasps "dropping" 4.5 m with the shell that stay within 1 cm with the
+    pieces). The object is a dynamic body made of the convex pieces of ``sim_obj`` with mass
+    density 500 kg/m³, starting at rest in the grasp. Gravity is along -z of the object frame
+    (the object is lifted upright as it stood on the table). Friction coefficient ``friction``
+    (hand and object), 240 Hz steps. This is the protocol of Hasson et al. / GraspTTA / G-HOP up
+    to their unstated choices (duration, friction, gravity axis).
+
+    early_exit: checked every 12 steps — an object entirely below the hand along gravity is in
+    free fall, the run stops and its end position is extrapolated (pybullet's small default
+    damping is ignored there); this only shortens runs whose outcome (dropped) is decided.
     """
     import pybullet as p
 
@@ -229,7 +299,7 @@ def simulation_displacement(sim_obj: SimObject, hand_v: np.ndarray, hand_f: np.n
     try:
         p.setGravity(*gravity, physicsClientId=cid)
         p.setTimeStep(1.0 / hz, physicsClientId=cid)
-        if labels is None:
+        if pieces is None:
             hand_shape = p.createCollisionShape(
                 p.GEOM_MESH, vertices=np.asarray(hand_v, np.float64).tolist(),
                 indices=np.asarray(hand_f, np.int32).reshape(-1).tolist(),
@@ -238,7 +308,7 @@ def simulation_displacement(sim_obj: SimObject, hand_v: np.ndarray, hand_f: np.n
         else:
             hands = [p.createMultiBody(0.0, p.createCollisionShape(p.GEOM_MESH, vertices=pc.tolist(),
                                                                    physicsClientId=cid), physicsClientId=cid)
-                     for pc in hand_pieces(hand_v, labels)]
+                     for pc in hand_pieces(hand_v, pieces)]
         com = sim_obj.com
         shapes = [p.createCollisionShape(p.GEOM_MESH, vertices=(pc - com).tolist(), physicsClientId=cid)
                   for pc in sim_obj.pieces]
@@ -262,8 +332,21 @@ def simulation_displacement(sim_obj: SimObject, hand_v: np.ndarray, hand_f: np.n
                 p.changeDynamics(b, li, lateralFriction=friction, spinningFriction=0.001,
                                  rollingFriction=0.0001, restitution=0.0, physicsClientId=cid)
         start = np.array(p.getBasePositionAndOrientation(body, physicsClientId=cid)[0])
-        for _ in range(int(round(seconds * hz))):
+        g = np.asarray(gravity, np.float64)
+        gn = g / (np.linalg.norm(g) + 1e-12)
+        hand_low = float((np.asarray(hand_v, np.float64) @ gn).max())  # the hand's lowest point
+        radius = max(float(np.linalg.norm(pc - com, axis=1).max()) for pc in sim_obj.pieces)
+        steps = int(round(seconds * hz))
+        for k in range(1, steps + 1):
             p.stepSimulation(physicsClientId=cid)
+            if not early_exit or k % 12:
+                continue
+            pos = np.array(p.getBasePositionAndOrientation(body, physicsClientId=cid)[0])
+            v = np.array(p.getBaseVelocity(body, physicsClientId=cid)[0])
+            # entirely below the hand along gravity: nothing can stop it any more (free fall)
+            if pos @ gn - radius > hand_low + 1e-3:
+                rest_t = (steps - k) / hz
+                return float(np.linalg.norm(pos + v * rest_t + 0.5 * g * rest_t ** 2 - start))
         end = np.array(p.getBasePositionAndOrientation(body, physicsClientId=cid)[0])
         return float(np.linalg.norm(end - start))
     finally:

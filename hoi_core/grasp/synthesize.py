@@ -144,27 +144,62 @@ def _random_perp(n: np.ndarray, rng) -> np.ndarray:
     return a / (np.linalg.norm(a) + 1e-12)
 
 
+def _frame(x_dir: np.ndarray, z_dir: np.ndarray) -> np.ndarray:
+    """Rotation whose columns are the hand axes: +z along ``z_dir``, +x along ``x_dir`` made
+    orthogonal to it."""
+    z = z_dir / np.linalg.norm(z_dir)
+    x = x_dir - z * (x_dir @ z)
+    x = x / (np.linalg.norm(x) + 1e-12)
+    return np.stack([x, np.cross(z, x), z], 1)
+
+
 def initial_candidates(obj_v, obj_f, zones: HandZones, model, B: int, rng: np.random.Generator,
-                       side: str):
-    """B initial (global_orient, transl, hand_pose, preset name) around the object."""
+                       side: str, support_frac: float = 0.4, gravity=(0.0, 0.0, -1.0)):
+    """B initial (global_orient, transl, hand_pose, preset name, approach normal, family).
+
+    Two families:
+
+    - ``"wrap"``: an area-weighted surface point (upward-facing preferred: the table is under the
+      object) with the palm put along the normal facing the object, the fingers across the longest
+      principal axis (most often for elongated objects, else a random roll), presets in turn;
+    - ``"support"`` (a fraction ``support_frac``): the palm under the object, facing against
+      gravity (tilted up to ~25°), at a downward-facing surface point near the vertical through the
+      centre of mass, fingers across (or along) the horizontal principal axis, the power preset.
+      The object then rests on the palm and the curled fingers wrap its sides, which holds flat,
+      round and open objects (phones, remotes, balls, bowls, jars) that slide out of a side grasp
+      held by friction only.
+    """
     import trimesh
 
     m = trimesh.Trimesh(obj_v, obj_f, process=False)
-    pts, fi = trimesh.sample.sample_surface(m, B * 4, seed=int(rng.integers(2**31)))
+    g = np.asarray(gravity, np.float64)
+    g = g / np.linalg.norm(g)
+    n_sup = int(round(B * support_frac))
+    n_wrap = B - n_sup
+    pts, fi = trimesh.sample.sample_surface(m, max(B, 1) * 8, seed=int(rng.integers(2**31)))
     normals = m.face_normals[fi]
-    # prefer points the hand can wrap: reject downward faces (table side) when possible
-    ok = normals[:, 2] > -0.5
-    order = np.concatenate([np.nonzero(ok)[0], np.nonzero(~ok)[0]])
-    pts, normals = pts[order][:B * 2], normals[order][:B * 2]
-    pick = rng.choice(len(pts), size=B, replace=len(pts) < B)
-    pts, normals = pts[pick], normals[pick]
     c = obj_v.mean(0)
+    try:
+        com = np.asarray(m.center_mass) if m.is_volume else c
+    except Exception:  # noqa: BLE001 - a degenerate mesh: the vertex mean will do
+        com = c
     evals, evecs = np.linalg.eigh(np.cov((obj_v - c).T))
     long_axis = evecs[:, -1]
     elong = evals[-1] / max(evals[-2], 1e-12)
-    go, tr, hp, names, nrms = [], [], [], [], []
-    for b in range(B):
-        nrm = normals[b]
+    # horizontal principal axis (for the support family)
+    cov_h = np.cov((obj_v - c).T)
+    P = np.eye(3) - np.outer(g, g)
+    ev_h, evec_h = np.linalg.eigh(P @ cov_h @ P)
+    long_h = evec_h[:, -1]
+    elong_h = ev_h[-1] / max(ev_h[-2], 1e-12)
+    go, tr, hp, names, nrms, fam = [], [], [], [], [], []
+    # --- wrap family: prefer points the hand can reach from above/side (not table-side)
+    ok = normals @ (-g) > -0.5
+    order = np.concatenate([np.nonzero(ok)[0], np.nonzero(~ok)[0]])
+    wp, wn = pts[order][:max(n_wrap, 1) * 2], normals[order][:max(n_wrap, 1) * 2]
+    pick = rng.choice(len(wp), size=n_wrap, replace=len(wp) < n_wrap) if n_wrap else []
+    for k, b in enumerate(pick):
+        nrm = wn[b]
         if rng.uniform() < (0.75 if elong > 1.5 else 0.3):
             f = np.cross(long_axis, nrm)  # fingers across the long axis
             if np.linalg.norm(f) < 0.3:
@@ -174,22 +209,45 @@ def initial_candidates(obj_v, obj_f, zones: HandZones, model, B: int, rng: np.ra
             f = f * math.cos(ang) + np.cross(nrm, f) * math.sin(ang)
         else:
             f = _random_perp(nrm, rng)
-        z = nrm  # back of the hand away from the object: the palm (-z) faces it
-        y = np.cross(z, f)
-        R = np.stack([f, y, z], 1)
-        name = INIT_PRESETS[b % len(INIT_PRESETS)]
+        R = _frame(f, nrm)  # back of the hand away from the object: the palm (-z) faces it
+        name = INIT_PRESETS[k % len(INIT_PRESETS)]
+        target = wp[b] + nrm * rng.uniform(0.012, 0.03)
+        go.append(R), tr.append(target), nrms.append(nrm), names.append(name), fam.append("wrap")
+    # --- support family: downward-facing points near the vertical through the centre of mass
+    if n_sup:
+        down = normals @ g > 0.3
+        if not down.any():
+            down = normals @ g > -0.2
+        dp, dn = pts[down], normals[down]
+        if len(dp) == 0:
+            dp, dn = pts, normals
+        rel = dp - com
+        horiz = np.linalg.norm(rel - np.outer(rel @ g, g), axis=1)
+        scale = max(0.3 * float(np.sqrt(max(ev_h[-1], 1e-12))), 0.01)
+        w = np.exp(-0.5 * (horiz / scale) ** 2) * np.clip(dn @ g, 0.05, None)
+        pick = rng.choice(len(dp), size=n_sup, replace=True, p=w / w.sum())
+        for k, b in enumerate(pick):
+            # palm normal against gravity, tilted toward the surface normal and a random direction
+            up = -g + 0.5 * (-dn[b] - (-g)) + rng.normal(0, 0.2, 3)
+            zdir = -up  # the back of the hand points down, the palm up
+            if elong_h > 1.6 and rng.uniform() < 0.8:
+                f = np.cross(long_h, g) if rng.uniform() < 0.6 else long_h.copy()
+            else:
+                f = _random_perp(g, rng)
+            f = f * (1 if rng.uniform() < 0.5 else -1)
+            R = _frame(f, zdir)
+            nrm = R[:, 2]  # the approach line: the palm moves along -z of the hand
+            target = dp[b] + nrm * rng.uniform(0.008, 0.02)
+            go.append(R), tr.append(target), nrms.append(nrm), names.append("power"), fam.append("support")
+    out_go, out_tr, out_hp = [], [], []
+    for R, target, name in zip(go, tr, names):
         pose = PRESETS[name].copy()
         if side == "left":
             pose = hand_limits.mirror_pose(pose)
-        off = rng.uniform(0.012, 0.03)
-        target = pts[b] + nrm * off
-        t = target - R @ zones.palm_centre
-        go.append(_rotmat_to_axis_angle(R))
-        tr.append(t)
-        nrms.append(nrm)
-        hp.append(pose)
-        names.append(name)
-    return np.array(go), np.array(tr), np.array(hp), names, np.array(nrms)
+        out_go.append(_rotmat_to_axis_angle(R))
+        out_tr.append(target - R @ zones.palm_centre)
+        out_hp.append(pose)
+    return np.array(out_go), np.array(out_tr), np.array(out_hp), names, np.array(nrms), fam
 
 
 def reduced_model(model, zones: HandZones, n_points: int = 900, seed: int = 0):
@@ -320,29 +378,65 @@ def _softmin(x: torch.Tensor, tau: float, dim: int = -1) -> torch.Tensor:
     return -tau * torch.logsumexp(-x / tau, dim=dim)
 
 
+class _Adam:
+    """Adam with per-group rates (the update of torch.optim.Adam without its import cost: the
+    first torch.optim optimiser imports torch._dynamo, ~2 s per process)."""
+
+    def __init__(self, groups, betas=(0.9, 0.999), eps=1e-8):
+        self.groups = [(list(ps), lr) for ps, lr in groups]
+        self.b1, self.b2, self.eps = betas[0], betas[1], eps
+        self.m = [[torch.zeros_like(p) for p in ps] for ps, _ in self.groups]
+        self.v = [[torch.zeros_like(p) for p in ps] for ps, _ in self.groups]
+        self.t = 0
+
+    @torch.no_grad()
+    def step(self, scale: float = 1.0):
+        self.t += 1
+        c1 = 1 - self.b1 ** self.t
+        c2 = 1 - self.b2 ** self.t
+        for (ps, lr), ms, vs in zip(self.groups, self.m, self.v):
+            for p, m, v in zip(ps, ms, vs):
+                if p.grad is None:
+                    continue
+                m.mul_(self.b1).add_(p.grad, alpha=1 - self.b1)
+                v.mul_(self.b2).addcmul_(p.grad, p.grad, value=1 - self.b2)
+                p.sub_(lr * scale * (m / c1) / ((v / c2).sqrt() + self.eps))
+                p.grad = None
+
+
 def optimise(sdf: ObjectSDF, model, zones: HandZones, go, tr, hp, betas, iters: int = 200,
              side: str = "right", lr: float = 1.0, squeeze: float = 0.001, opp: float = 2.0,
-             proxy: HandProxy | None = None, obj_points: np.ndarray | None = None):
-    """Adam on (global_orient, transl, hand_pose) of the B candidates; returns numpy arrays."""
+             proxy: HandProxy | None = None, obj_points: np.ndarray | None = None,
+             support=None, gravity=(0.0, 0.0, -1.0), tol: float = 2e-3):
+    """Adam on (global_orient, transl, hand_pose) of the B candidates; returns numpy arrays.
+
+    support: (B,) weight of the support term per candidate (0: none): the contact normals of the
+    object should face against gravity somewhere (a zone in contact whose object normal points
+    along gravity, i.e. the hand pushes the object up there), the condition for holding an object
+    without relying on squeezing friction alone. Weighted by the zones' contact weights, soft
+    maximum over the zones; penalised below 0.5.
+
+    Stops early when the total objective improved by less than ``tol`` (relative) over the last
+    15% of the steps (at least 8), after half of them.
+    """
     dt = torch.float32
     go = torch.tensor(go, dtype=dt, requires_grad=True)
     tr = torch.tensor(tr, dtype=dt, requires_grad=True)
     hp0 = torch.tensor(hp, dtype=dt)
     hp = hp0.clone().requires_grad_(True)
     be = torch.tensor(betas, dtype=dt)
-    opt = torch.optim.Adam([
-        {"params": [tr], "lr": 2.5e-3 * lr},
-        {"params": [go], "lr": 0.03 * lr},
-        {"params": [hp], "lr": 0.05 * lr},
-    ])
-    # cosine decay of every group's rate to 5% of its start
-    sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda i: 0.05 + 0.95 * 0.5 * (1 + math.cos(math.pi * min(i, iters) / max(iters, 1))))
+    B = go.shape[0]
+    opt = _Adam([([tr], 2.5e-3 * lr), ([go], 0.03 * lr), ([hp], 0.05 * lr)])
     names = list(zones.zones)
     zidx = [torch.as_tensor(zones.zones[k]) for k in names]
     zw = torch.tensor([2.0 if k.startswith("thumb_tip") else 1.5 if k.endswith("_tip")
                        else 0.6 if k == "palm" else 0.3 for k in names], dtype=dt)
     opp_w = torch.tensor([1.5 if k.endswith("_tip") else 1.0 if k == "palm" else 0.5 for k in names], dtype=dt)
     P = None if obj_points is None else torch.tensor(obj_points, dtype=dt)
+    sup_w = torch.zeros(B, dtype=dt) if support is None else torch.as_tensor(np.asarray(support, float), dtype=dt)
+    gdir = torch.tensor(np.asarray(gravity, float) / np.linalg.norm(gravity), dtype=dt)
+    window = max(8, int(0.15 * iters))
+    hist = []
     for it in range(iters):
         out = model(global_orient=go, hand_pose=hp, betas=be, transl=tr)
         V = out.vertices
@@ -359,20 +453,43 @@ def optimise(sdf: ObjectSDF, model, zones: HandZones, go, tr, hp, betas, iters: 
         nz = sdf.normals(zp)  # (B,Z,3)
         cw = torch.exp(-torch.relu(zd) / 0.005) * opp_w
         l_opp = (cw[..., None] * nz).sum(1).norm(dim=-1) / (cw.sum(1) + 1e-6) * opp
+        # support: some contact where the object's normal points along gravity
+        sup = _softmin(-(cw / opp_w) * (nz @ gdir), 0.05, dim=1).neg()  # soft max over the zones
+        l_sup = torch.relu(0.5 - sup) * sup_w
         if proxy is not None and obj_points is not None:
             dh = proxy(out.transforms, P)  # object surface points inside the hand proxy
             pin = torch.relu(-dh - 0.0015)
             l_pen = l_pen + pin.sum(1) * 3.0 + (pin * 1000.0).pow(2).sum(1) * 1e-3
         l_lim = hand_limits.penalty(hp, side=side) * 5.0
         l_prior = ((hp - hp0) ** 2).sum(1) * 0.002
-        loss = (l_pen + l_con + l_opp + l_lim + l_prior).sum()
-        opt.zero_grad()
+        loss = (l_pen + l_con + l_opp + l_sup + l_lim + l_prior).sum()
         loss.backward()
-        opt.step()
-        sched.step()
+        # cosine decay of every group's rate to 5% of its start
+        opt.step(0.05 + 0.95 * 0.5 * (1 + math.cos(math.pi * it / max(iters, 1))))
+        hist.append(float(loss.detach()))
+        if it >= iters // 2 and len(hist) > window:
+            old = hist[-1 - window]
+            if old - hist[-1] < tol * abs(old):
+                break
     with torch.no_grad():
         hp_c = hand_limits.clamp(hp.detach(), side=side)
+    optimise.last_iters = it + 1 if iters else 0
     return go.detach().numpy().astype(np.float64), tr.detach().numpy().astype(np.float64), hp_c.numpy().astype(np.float64)
+
+
+_SIM_PIECES: dict = {}
+
+
+def _sim_pieces(model, zones: HandZones) -> np.ndarray:
+    """(V,) convex piece of each hand vertex for the simulation (cached per hand geometry)."""
+    import hashlib
+
+    tv = np.ascontiguousarray(model.arrays["template"], np.float64)
+    fc = np.ascontiguousarray(getattr(model, "faces_closed", model.faces), np.int64)
+    key = hashlib.sha1(tv.tobytes() + fc.tobytes() + zones.labels.astype(np.int64).tobytes()).hexdigest()
+    if key not in _SIM_PIECES:
+        _SIM_PIECES[key] = Q.hand_clusters(zones.labels, tv, fc)
+    return _SIM_PIECES[key]
 
 
 def _oTh(model, go, betas, tr):
@@ -400,7 +517,8 @@ def _rank_key(q):
 def synthesize_grasps(object_mesh, n: int = 5, rng=None, hand_model=None, fast: bool = False,
                       side: str = "right", betas=None, n_candidates: int | None = None,
                       iters: int | None = None, simulate: bool = True, verbose: bool = False,
-                      threads: int | None = 1) -> list:
+                      threads: int | None = 1, max_rounds: int | None = None,
+                      support_frac: float = 0.4) -> list:
     """Synthesise ``n`` diverse, ranked grasps of a closed object mesh.
 
     object_mesh: an :class:`~hoi_core.objects.ObjectMesh`, a trimesh.Trimesh or a (vertices, faces)
@@ -419,12 +537,13 @@ def synthesize_grasps(object_mesh, n: int = 5, rng=None, hand_model=None, fast: 
         torch.set_num_threads(int(threads))
     try:
         return _synthesize(object_mesh, n, rng, hand_model, fast, side, betas, n_candidates, iters,
-                           simulate, verbose)
+                           simulate, verbose, max_rounds, support_frac)
     finally:
         torch.set_num_threads(old)
 
 
-def _synthesize(object_mesh, n, rng, hand_model, fast, side, betas, n_candidates, iters, simulate, verbose):
+def _synthesize(object_mesh, n, rng, hand_model, fast, side, betas, n_candidates, iters, simulate, verbose,
+                max_rounds, support_frac):
     from hoi_core.errors import InputError
     from hoi_core.hand import HandModel
 
@@ -443,56 +562,77 @@ def _synthesize(object_mesh, n, rng, hand_model, fast, side, betas, n_candidates
     side = getattr(model, "side", side)
     zones = hand_zones(model)
     hand_f = np.asarray(getattr(model, "faces_closed", model.faces))
-    B = n_candidates or (max(8, 2 * n) if fast else max(12, 3 * n))
-    iters = iters if iters is not None else (60 if fast else 120)
+    B = n_candidates or (max(8, 2 * n) if fast else max(10, 2 * n + 4))
+    iters = iters if iters is not None else (60 if fast else 100)
+    max_rounds = max_rounds if max_rounds is not None else 2
     be = np.zeros((B, 10)) if betas is None else np.broadcast_to(np.asarray(betas, float), (B, 10)).copy()
 
     sdf = ObjectSDF(ov, of)
     t_sdf = time.perf_counter() - t0
-    go, tr, hp, names, nrm = initial_candidates(ov, of, zones, model, B, rng, side)
     sub_model, sub_zones = reduced_model(model, zones)
-    tr, hp = preclose(sdf, sub_model, sub_zones, go, tr, hp, be, nrm)
+    proxy = HandProxy(model)
+    pieces = _sim_pieces(model, zones)
     import trimesh
 
     obj_pts, _ = trimesh.sample.sample_surface_even(trimesh.Trimesh(ov, of, process=False), 1500,
                                                     seed=int(rng.integers(2**31)))
-    go, tr, hp = optimise(sdf, sub_model, sub_zones, go, tr, hp, be, iters=iters, side=side,
-                          proxy=HandProxy(model), obj_points=obj_pts)
-    t_opt = time.perf_counter() - t0 - t_sdf
-    with torch.no_grad():
-        out = model(global_orient=torch.tensor(go, dtype=torch.float32),
-                    hand_pose=torch.tensor(hp, dtype=torch.float32),
-                    betas=torch.tensor(be, dtype=torch.float32), transl=torch.tensor(tr, dtype=torch.float32))
-    HV = out.vertices.numpy().astype(np.float64)
-    HJ = out.joints.numpy().astype(np.float64)
-    quals = [Q.static_quality(HV[b], hand_f, zones.labels, ov, of, volume=False) for b in range(B)]
-    order = sorted(range(B), key=lambda b: _rank_key(quals[b]), reverse=True)
-    # simulate the most promising ones (statically valid first)
-    sim_obj = None
-    if simulate:
-        sim_obj = Q.SimObject(ov, of)
-        n_sim = min(B, max(2 * n, 8))
-        for b in order[:n_sim]:
-            quals[b]["sim_displacement_cm"] = Q.simulation_displacement(sim_obj, HV[b], hand_f) * 100.0
-        if not any(Q.passes(quals[b]) for b in order[:n_sim]):  # none holds yet: try the rest
-            for b in order[n_sim:]:
-                if Q.passes(quals[b], with_sim=False):
-                    quals[b]["sim_displacement_cm"] = Q.simulation_displacement(sim_obj, HV[b], hand_f) * 100.0
-        order = sorted(range(B), key=lambda b: _rank_key(quals[b]), reverse=True)
+    sim_obj = Q.SimObject(ov, of) if simulate else None
+    GO, TR, HP, BE, HV, HJ, names, quals = [], [], [], [], [], [], [], []
+    t_opt = 0.0
+    n_iters = []
+    n_rounds = 0
+    for rnd in range(max_rounds):
+        n_rounds += 1
+        ta = time.perf_counter()
+        frac = support_frac if rnd == 0 else max(support_frac, 0.6)
+        go, tr, hp, nm, nrm, fam = initial_candidates(ov, of, zones, model, B, rng, side, support_frac=frac)
+        tr, hp = preclose(sdf, sub_model, sub_zones, go, tr, hp, be, nrm)
+        sup_w = np.array([1.0 if f == "support" else 0.0 for f in fam])
+        go, tr, hp = optimise(sdf, sub_model, sub_zones, go, tr, hp, be, iters=iters, side=side,
+                              proxy=proxy, obj_points=obj_pts, support=sup_w)
+        n_iters.append(getattr(optimise, "last_iters", iters))
+        t_opt += time.perf_counter() - ta
+        with torch.no_grad():
+            out = model(global_orient=torch.tensor(go, dtype=torch.float32),
+                        hand_pose=torch.tensor(hp, dtype=torch.float32),
+                        betas=torch.tensor(be, dtype=torch.float32), transl=torch.tensor(tr, dtype=torch.float32))
+        hv = out.vertices.numpy().astype(np.float64)
+        hj = out.joints.numpy().astype(np.float64)
+        for b in range(B):
+            GO.append(go[b]), TR.append(tr[b]), HP.append(hp[b]), BE.append(be[b]), HV.append(hv[b]), HJ.append(hj[b])
+            names.append(f"{fam[b]}:{nm[b]}")
+            quals.append(Q.static_quality(hv[b], hand_f, zones.labels, ov, of, volume=False))
+        if not simulate:
+            break
+        # simulate the statically valid candidates, best first, until n of them hold the object
+        order = sorted(range(len(quals)), key=lambda b: _rank_key(quals[b]), reverse=True)
+        for b in order:
+            if sum(Q.passes(q) and "sim_displacement_cm" in q for q in quals) >= n:
+                break
+            if Q.passes(quals[b], with_sim=False) and "sim_displacement_cm" not in quals[b]:
+                quals[b]["sim_displacement_cm"] = Q.simulation_displacement(
+                    sim_obj, HV[b], hand_f, pieces=pieces) * 100.0
+        if any(Q.passes(q) and "sim_displacement_cm" in q for q in quals):
+            break
+    order = sorted(range(len(quals)), key=lambda b: _rank_key(quals[b]), reverse=True)
     # diverse selection
     chosen: list[int] = []
-    Rs = [_axis_angle_to_rotmat(g) for g in go]
+    Rs = [_axis_angle_to_rotmat(g) for g in GO]
     for strict in (True, False):
         for b in order:
             if len(chosen) >= n or b in chosen:
                 continue
-            if strict and any(np.linalg.norm(HJ[b, 0] - HJ[c, 0]) < 0.015 and
+            if strict and any(np.linalg.norm(HJ[b][0] - HJ[c][0]) < 0.015 and
                               np.degrees(np.arccos(np.clip((np.trace(Rs[b].T @ Rs[c]) - 1) / 2, -1, 1))) < 25
                               for c in chosen):
                 continue
             chosen.append(b)
     for b in chosen:
-        quals[b]["intersection_volume_cm3"] = Q.intersection_volume(HV[b], hand_f, ov, of) * 1e6
+        if simulate and "sim_displacement_cm" not in quals[b]:
+            quals[b]["sim_displacement_cm"] = Q.simulation_displacement(sim_obj, HV[b], hand_f, pieces=pieces) * 100.0
+        quals[b]["intersection_volume_cm3"] = Q.intersection_volume(HV[b], hand_f, ov, of, sdf=sdf) * 1e6
+    if simulate:  # the selection may have changed the order of the simulated ones
+        chosen.sort(key=lambda b: _rank_key(quals[b]), reverse=True)
     total = time.perf_counter() - t0
     grasps = []
     for rank, b in enumerate(chosen):
@@ -500,10 +640,12 @@ def _synthesize(object_mesh, n, rng, hand_model, fast, side, betas, n_candidates
         q["passes_goals"] = Q.passes(q, with_sim=simulate)
         q["seconds_per_grasp"] = total / n
         q["timing_s"] = {"sdf": t_sdf, "optimise": t_opt, "evaluate_and_simulate": total - t_sdf - t_opt}
-        grasps.append(Grasp(global_orient=go[b], hand_pose=hp[b], betas=be[b], transl=tr[b], quality=q,
-                            vertices=HV[b].astype(np.float32), joints=HJ[b], oTh=_oTh(model, go[b], be[b], tr[b]),
+        q["search"] = {"rounds": n_rounds, "candidates": len(quals), "iters": n_iters,
+                       "simulated": sum("sim_displacement_cm" in x for x in quals)}
+        grasps.append(Grasp(global_orient=GO[b], hand_pose=HP[b], betas=BE[b], transl=TR[b], quality=q,
+                            vertices=HV[b].astype(np.float32), joints=HJ[b], oTh=_oTh(model, GO[b], BE[b], TR[b]),
                             side=side, rank=rank, init=names[b], hand_model=getattr(model, "name", "builtin")))
     if verbose:
-        print(f"sdf {t_sdf:.2f}s grid {sdf.shape}, optimise {t_opt:.2f}s ({B} x {iters}), total {total:.2f}s; "
+        print(f"sdf {t_sdf:.2f}s grid {sdf.shape}, optimise {t_opt:.2f}s ({n_rounds} x {B} x {n_iters}), total {total:.2f}s; "
               f"sim {getattr(sim_obj, 'method', '-')}")
     return grasps

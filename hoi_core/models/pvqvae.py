@@ -203,7 +203,7 @@ class PVQVAE(nn.Module):
     # -- encoder ---------------------------------------------------------------------------------
     def encode(self, x_norm: torch.Tensor) -> torch.Tensor:
         """x_norm (B, R, R, R) → continuous latent cube z_e (B, V, n, n, n), each patch on its own."""
-        B, R = x_norm.shape[0], self.cfg.res
+        B = x_norm.shape[0]
         P, n = self.cfg.patch, self.cfg.n_patches
         p = x_norm.reshape(B, n, P, n, P, n, P).permute(0, 1, 3, 5, 2, 4, 6)
         z = self.encoder(p.reshape(B * n ** 3, 1, P, P, P))

@@ -184,7 +184,6 @@ class SVHO(nn.Module):
         feats = self.backbone(x, upto=max(cfg.feat_layers))
         uv, z = project(self.points_h, cTh.float(), K.float())
         g = torch.stack([uv[..., 0] / Ww * 2 - 1, uv[..., 1] / Hh * 2 - 1], -1)  # (B, P, 2)
-        P = g.shape[1]
         samp = [F.grid_sample(feats[l - 1], g[:, :, None], mode="bilinear", padding_mode="zeros",
                               align_corners=False)[..., 0] for l in cfg.feat_layers]  # (B, C, P)
         f = self.reduce(torch.cat(samp, 1).transpose(1, 2))  # (B, P, feat_dim)

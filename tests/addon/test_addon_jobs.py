@@ -139,3 +139,123 @@ def test_reconstruct_runs_hoi_reconstruct(registered, tmp_path):
     with pytest.raises(RuntimeError, match="HOI reconstruct failed"):
         bpy.ops.hoi.reconstruct()
     assert len(bpy.data.collections) == n
+
+
+def test_plan_and_render_mode(registered, tmp_path):
+    """The panel's "Plan and render": a job file from the settings, `hoi render` in a child process
+    (planning with real grasp synthesis, then Cycles), the first frame imported; the temporary
+    job file is removed."""
+    import glob
+    import tempfile
+
+    import bpy
+    from PIL import Image
+
+    s = bpy.context.scene.hoi.render
+    s.mode, s.output_dir, s.name = "PLAN", str(tmp_path / "ds"), "panel"
+    s.frames, s.seed, s.views, s.rig, s.side, s.categories = 1, 3, 2, "dexycb", "right", "obman"
+    s.width, s.height, s.samples, s.denoise, s.clutter = 48, 48, 2, False, (0, 0)
+    s.fast_grasp, s.grasp_candidates, s.import_first = True, 2, True
+    before = set(glob.glob(os.path.join(tempfile.gettempdir(), "hoi-job-*")))
+    assert bpy.ops.hoi.render_dataset() == {"FINISHED"}
+    assert set(glob.glob(os.path.join(tempfile.gettempdir(), "hoi-job-*"))) == before
+    ds = tmp_path / "ds"
+    job = (ds / "job.toml").read_text()  # hoi plan's copy of the job the panel wrote
+    assert "candidates = 2" in job and "fast = true" in job and "views = 2" in job
+    index = [json.loads(x) for x in (ds / "index.jsonl").read_text().splitlines() if x.strip()]
+    assert [r["id"] for r in index] == ["000000"]
+    frame = ds / "frames" / "000000"
+    for v in ("00", "01"):
+        assert Image.open(frame / "views" / v / "rgb.png").size == (48, 48)
+    assert not (frame / "views" / "02").exists()
+    coll = bpy.data.collections["HOI 000000"]
+    assert coll["hoi_source"] == "ground-truth"
+    objs = [o for c in [coll, *coll.children] for o in c.objects]
+    assert sorted(o["hoi_view"] for o in objs if o.type == "CAMERA") == ["00", "01"]
+    assert [o for o in objs if o.type == "ARMATURE" and o.get("hoi_rig") == "model"]  # planned hand params
+    assert not bpy.context.window_manager.hoi_job.running
+
+
+def _two_frame_plan(root):
+    from hoi_core.scene import spec
+
+    d = root / "planned"
+    frames = []
+    for i in range(2):
+        fid = f"{i:06d}"
+        spec.example_spec(d / "plan" / fid, n_cameras=2, width=48, height=48, n_distractors=0)
+        frames.append({"id": fid, "split": "train", "scene": f"plan/{fid}/scene.json"})
+    (d / "plan.json").write_text(json.dumps({"format": "hoi-plan", "version": 1, "frames": frames}))
+    return d
+
+
+def test_modal_job_timer_drives_render_to_import(registered, tmp_path):
+    """What the modal operator does in the UI, step by step: its timer callback (JobRun.handle
+    with TIMER events) polls a real render child, reports progress to the panel state, and
+    imports the first frame when the child ends. Other events pass through."""
+    import bpy
+
+    jobs = registered.operators.jobs
+    ctx = bpy.context
+    planned = _two_frame_plan(tmp_path)
+    s = ctx.scene.hoi.render
+    s.mode, s.planned_dir, s.import_first = "PLANNED", str(planned), True
+    run = jobs.start_render(ctx)
+    run.begin(ctx)
+    run.add_timer(ctx)
+    assert jobs._RUNNING["job"] is run and run._timer is not None
+    assert not jobs.HOI_OT_render_dataset.poll(ctx)  # one job at a time
+    st = ctx.window_manager.hoi_job
+    assert st.running and st.kind == "HOI render"
+    assert run.handle(ctx, "MOUSEMOVE") is None  # not a timer: nothing happens
+    panel = []
+    t0 = time.monotonic()
+    while (result := run.handle(ctx, "TIMER")) is None:
+        panel.append(st.progress)
+        assert st.running and time.monotonic() - t0 < 120
+        time.sleep(0.1)
+    assert result == {"FINISHED"}
+    assert any(0.0 < p < 1.0 for p in run.progress_seen), run.progress_seen  # 1/2 frames
+    assert run.progress_seen[-1] == 1.0 and any(0.0 < p < 1.0 for p in panel)
+    assert run.imported == "HOI example" and "HOI example" in bpy.data.collections
+    assert (planned / "frames" / "000001" / "views" / "01" / "rgb.png").is_file()
+    assert not st.running and st.progress == 1.0 and run._timer is None and jobs._RUNNING["job"] is None
+    assert any("Rendered 2 frame(s)" in m for _, m in run.reports)
+
+
+def test_modal_job_cancel(registered, svho_model, tmp_path):
+    """Cancel from the panel while `hoi reconstruct` runs (from scene cameras): the child's
+    process group is stopped, nothing is imported, the temporary frame and the result folder
+    are gone."""
+    import bpy
+
+    from test_addon_reconstruct import artist_cameras
+
+    jobs = registered.operators.jobs
+    ctx = bpy.context
+    _, wrist = artist_cameras(registered, svho_model["dataset"] / "frames" / "000000", ["00", "01"])
+    s = ctx.scene.hoi.reconstruct
+    s.source, s.checkpoint, s.out_dir = "SCENE", str(svho_model["checkpoint"]), str(tmp_path / "res")
+    s.wrist = wrist
+    n_colls, n_objs = len(bpy.data.collections), len(bpy.data.objects)
+    run = jobs.start_reconstruct(ctx)
+    run.begin(ctx)
+    run.add_timer(ctx)
+    temp_frame = run.cleanup[0]
+    assert os.path.isfile(os.path.join(temp_frame, "scene", "views", "01", "camera.json"))
+    assert run.handle(ctx, "TIMER") is None  # running
+    assert bpy.ops.hoi.cancel_job() == {"FINISHED"}  # the panel's Cancel button
+    assert run.handle(ctx, "TIMER") == {"CANCELLED"}
+    assert run.job.cancelled and run.job.proc.poll() is not None
+    with pytest.raises(ProcessLookupError):
+        os.killpg(run.job.proc.pid, 0)  # no process of its group is left
+    assert not os.path.exists(temp_frame) and not (tmp_path / "res").exists()
+    assert not [p for p in os.listdir(tmp_path) if p.startswith(".res.tmp-")]
+    assert (len(bpy.data.collections), len(bpy.data.objects)) == (n_colls, n_objs)
+    st = ctx.window_manager.hoi_job
+    assert not st.running and st.message == "cancelled" and jobs._RUNNING["job"] is None
+    assert ("WARNING", "HOI reconstruct cancelled") in run.reports
+    # Esc works the same way
+    run = jobs.start_reconstruct(ctx)
+    run.begin(ctx)
+    assert run.handle(ctx, "ESC") == {"CANCELLED"} and not os.path.exists(run.job.argv[4])

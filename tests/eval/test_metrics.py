@@ -1,12 +1,10 @@
 """Metrics under the GF / hand-frame protocols: analytic cases, ICP, failures."""
-import json
 
 import numpy as np
 import pytest
 import trimesh
 
 from hoi_core.eval import metrics as M
-from hoi_core.eval.evaluate import evaluate_paths
 from hoi_core.geometry.sampling import sample_surface
 
 

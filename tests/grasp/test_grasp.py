@@ -105,6 +105,57 @@ def test_quality_figures_on_known_configuration(hand):
     assert Q.simulation_displacement(so2, hv_up, f[:, ::-1], seconds=0.5) > 0.9  # free fall: 1.2 m
 
 
+def test_sim_hand_pieces_hug_the_hand_and_hold_only_real_grasps(hand):
+    from hoi_core.grasp.synthesize import _sim_pieces
+
+    z = hand_zones(hand)
+    f = hand.faces_closed
+    pieces = _sim_pieces(hand, z)
+    assert len(np.unique(pieces)) > len(np.unique(z.labels))  # the palm and thenar are split
+    v = hand(hand_pose=torch.tensor(PRESETS["power"][None], dtype=torch.float32)).vertices[0].numpy().astype(np.float64)
+    hulls = Q.hand_pieces(v, pieces)
+    assert sum(len(h) for h in hulls) >= 0.99 * len(v)
+    # hull surfaces stay close to the real surface around the palm centre (where objects rest)
+    palm_c = v[z.zones["palm"]].mean(0)
+    far = []
+    for h in hulls:
+        hm = trimesh.convex.convex_hull(h)
+        q, _ = trimesh.sample.sample_surface(hm, 300, seed=0)
+        q = q[np.linalg.norm(q - palm_c, axis=1) < 0.03]
+        if len(q):
+            far.append(exact_sdf(q, v, f).max())
+    assert far and max(far) < 0.002
+    # the palm turned to face -x, a box pressed 1 mm into it from one side only: nothing holds it
+    R = trimesh.transformations.rotation_matrix(np.pi / 2, [0, 1, 0])[:3, :3]
+    v0 = hand().vertices[0].numpy().astype(np.float64)
+    hv = v0 @ R.T
+    palm = hv[z.zones["palm"]]
+    box = trimesh.creation.box((0.03, 0.03, 0.03))
+    box.apply_translation((palm[:, 0].min() - 0.015 + 0.001, palm[:, 1].mean(), palm[:, 2].mean()))
+    so = Q.SimObject(box.vertices, box.faces)
+    assert Q.simulation_displacement(so, hv, f, pieces=pieces) > 1.0  # free fall, extrapolated
+    assert Q.simulation_displacement(so, hv, f, pieces=pieces, early_exit=False) > 1.0
+    # palm up under the box: it rests there
+    flip = np.diag([1.0, -1.0, -1.0])
+    hv_up = v0 @ flip.T
+    pu = hv_up[z.zones["palm"]]
+    b2 = trimesh.creation.box((0.03, 0.03, 0.03))
+    b2.apply_translation((pu[:, 0].mean(), pu[:, 1].mean(), pu[:, 2].max() + 0.0155))
+    assert Q.simulation_displacement(Q.SimObject(b2.vertices, b2.faces), hv_up, f[:, ::-1], pieces=pieces) < 0.01
+
+
+def test_intersection_volume_with_grid_equals_exact(hand):
+    obj = sample_object("box", 2)
+    sdf = ObjectSDF(obj.vertices, obj.faces)
+    z = hand_zones(hand)
+    v = hand(hand_pose=torch.tensor(PRESETS["power"][None], dtype=torch.float32)).vertices[0].numpy().astype(np.float64)
+    # push the palm 4 mm into the box top
+    v = v - v[z.zones["palm"]].mean(0) + np.array([0.0, 0.0, obj.vertices[:, 2].max() + 0.0125 - 0.004])
+    a = Q.intersection_volume(v, hand.faces_closed, obj.vertices, obj.faces)
+    b = Q.intersection_volume(v, hand.faces_closed, obj.vertices, obj.faces, sdf=sdf)
+    assert a > 1e-7 and a == pytest.approx(b, rel=1e-9)
+
+
 def test_vhacd_for_concave_object():
     mug = sample_object("mug", 0)
     so = Q.SimObject(mug.vertices, mug.faces)
@@ -121,6 +172,10 @@ def test_synthesis_fast_meets_goals(hand, category):
     for key in ("max_penetration_mm", "intersection_volume_cm3", "n_contact_regions", "min_distance_mm",
                 "sim_displacement_cm", "seconds_per_grasp"):
         assert key in q and np.isfinite(q[key])
+    # every returned grasp is simulated, so passes_goals always includes the simulation
+    assert all("sim_displacement_cm" in x.quality for x in grasps)
+    assert all(x.quality["passes_goals"] == Q.passes(x.quality) for x in grasps)
+    assert q["search"]["rounds"] >= 1 and q["search"]["simulated"] >= 2
     # the best grasp meets the static goals (fast settings); the figures are re-measured here
     assert q["max_penetration_mm"] <= 2.0 and q["n_contact_regions"] >= 3 and q["min_distance_mm"] <= 5.0
     s = exact_sdf(g.vertices, obj.vertices, obj.faces)

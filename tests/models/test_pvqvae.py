@@ -101,7 +101,6 @@ def test_restart_revives_dead_codes_and_doubles_interval():
 
 def _overfit(m: PVQVAE, tsdf: torch.Tensor, steps: int, seed: int = 0):
     torch.manual_seed(seed)
-    R = m.cfg.res
     x = m.normalise(tsdf[None])
     opt = torch.optim.Adam(m.parameters(), 2e-3)
     g = torch.Generator().manual_seed(seed)

@@ -144,7 +144,6 @@ def fake_dataset(tmp_path_factory) -> Path:
 @pytest.fixture(scope="session")
 def trained(fake_dataset, tmp_path_factory):
     """Tiny AEs (hand, object) and a tiny SVHO trained on the fake dataset through the real trainers."""
-    import torch
 
     from hoi_core.train.ae import train_ae
     from hoi_core.train.svho import train_svho
