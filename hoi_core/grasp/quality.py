@@ -221,13 +221,16 @@ def hand_clusters(labels: np.ndarray, rest_vertices: np.ndarray, faces: np.ndarr
     Starts from the parts (the joint with the largest skinning weight: rigid between joints) and
     splits a part in two (k-means on position and normal, rest pose) while the convex hull of its
     vertices reaches more than ``tol`` outside the closed hand surface (the palm hollow, the thenar
-    fold), so that the convex pieces hug the real surface.
+    fold), so that the convex pieces hug the real surface. ``rest_vertices``: (V,3), or (P,V,3)
+    posed copies (rest first) that are all checked.
     """
     import trimesh
     from scipy.cluster.vq import kmeans2
 
     labels = np.asarray(labels)
-    rv = np.asarray(rest_vertices, np.float64)
+    poses = np.asarray(rest_vertices, np.float64)
+    poses = poses[None] if poses.ndim == 2 else poses  # (P,V,3): the rest pose first
+    rv = poses[0]
     rf = np.asarray(faces, np.int64)
     m = trimesh.Trimesh(rv, rf, process=False)
     nrm = np.asarray(m.vertex_normals)
@@ -235,13 +238,17 @@ def hand_clusters(labels: np.ndarray, rest_vertices: np.ndarray, faces: np.ndarr
     rng = np.random.default_rng(seed)
 
     def bulge(idx):
-        pc = rv[idx]
-        if len(pc) < 8 or np.linalg.matrix_rank(pc - pc.mean(0), tol=1e-7) < 3:
-            return 0.0
-        h = trimesh.convex.convex_hull(pc)
-        # random points in the hull (barycentric mixes of its vertices + its vertices)
-        q, _ = trimesh.sample.sample_surface(h, 600, seed=int(rng.integers(2**31)))
-        return float(exact_sdf(q, rv, rf).max())
+        worst = 0.0
+        for pv in poses:
+            pc = pv[idx]
+            if len(pc) < 8 or np.linalg.matrix_rank(pc - pc.mean(0), tol=1e-7) < 3:
+                continue
+            h = trimesh.convex.convex_hull(pc)
+            q, _ = trimesh.sample.sample_surface(h, 600, seed=int(rng.integers(2**31)))
+            worst = max(worst, float(exact_sdf(q, pv, rf).max()))
+            if worst > tol:
+                break
+        return worst
 
     out = np.zeros(len(labels), np.int64)
     pieces = []

@@ -26,9 +26,13 @@ def exact_sdf(points: np.ndarray, vertices: np.ndarray, faces: np.ndarray) -> np
     p = np.ascontiguousarray(points, dtype=np.float64).reshape(-1, 3)
     if len(p) == 0:
         return np.zeros(0)
+    one = len(p) == 1
+    if one:  # point-cloud-utils answers a single query point wrongly (a 0-d, unsigned-looking value)
+        p = np.concatenate([p, p])
     s, _fi, _bc = pcu.signed_distance_to_mesh(p, np.ascontiguousarray(vertices, np.float64),
                                               np.ascontiguousarray(faces, np.int32))
-    return np.asarray(s, np.float64)
+    s = np.asarray(s, np.float64).reshape(-1)
+    return s[:1] if one else s
 
 
 def _trilinear(values: np.ndarray, lo: np.ndarray, pitch: float, pts: np.ndarray) -> np.ndarray:

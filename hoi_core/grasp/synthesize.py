@@ -4,11 +4,12 @@ Pipeline of :func:`synthesize_grasps` (object frame ``o`` throughout, metres):
 
 1. **Object SDF grid** (:class:`~hoi_core.grasp.sdf_grid.ObjectSDF`), exact near the surface,
    read by trilinear interpolation in torch.
-2. **Initialisations.** Surface points are drawn area-weighted; for each, the palm centre is put
-   1-3 cm out along the surface normal with the palm (-z of the hand frame) facing the object,
-   the fingers (+x) turned about the normal (most often across the object's longest principal
-   axis, so the fingers wrap the thin direction), and the articulation set to a partly opened
-   preset ("power", "tripod", "pinch", "spread" from :mod:`hoi_core.hand.poses`).
+2. **Initialisations** (:func:`initial_candidates`), two families: *wrap* — a surface point,
+   the palm put 1-3 cm out along the normal facing the object, the fingers turned about the
+   normal (most often across the longest principal axis), a partly opened preset ("power",
+   "tripod", "pinch", "spread"); *support* — the palm under the object facing against gravity
+   (-z of the object frame) near the vertical through the centre of mass, the power preset, so
+   that the object rests on the palm and the fingers wrap its sides.
 3. **Optimisation** of articulation, global orientation and translation of all candidates as one
    batch with Adam, minimising the iHOI / G-HOP refinement objective:
    - contact: each contact zone (the five fingertip pads, the palm centre; the middle
@@ -18,11 +19,15 @@ Pipeline of :func:`synthesize_grasps` (object frame ``o`` throughout, metres):
    - opposition: the object normals at the fingers' contact points should cancel (a force-closure
      surrogate: |Σ c_i n_i| over the zones in contact), so the grasp can hold the object;
    - joint limits (:func:`hoi_core.hand.limits.penalty`) and a small pull toward the preset.
+   - support (support candidates): some zone in contact where the object normal points along
+     gravity (the hand pushes the object up there).
    The pose is projected onto the joint limits at the end.
 4. **Evaluation** of every candidate with exact distances (:mod:`hoi_core.grasp.quality`),
-   **simulation** of the best ones in pybullet, then a **ranking** (all goals passed first, then
-   the static goals, then simulation displacement, penetration and contact) and a **diverse
-   selection** (no two selected grasps with wrists closer than 1.5 cm and 25°).
+   **simulation** (pybullet, the hand as convex pieces) of the statically valid ones best first
+   until ``n`` hold the object, a new round of candidates (up to 3) only when none does, then a
+   **ranking** (all goals passed first, then the static goals, then simulation displacement,
+   penetration and contact) and a **diverse selection** (no two selected grasps with wrists
+   closer than 1.5 cm and 25°).
 """
 from __future__ import annotations
 
@@ -174,7 +179,7 @@ def initial_candidates(obj_v, obj_f, zones: HandZones, model, B: int, rng: np.ra
     m = trimesh.Trimesh(obj_v, obj_f, process=False)
     g = np.asarray(gravity, np.float64)
     g = g / np.linalg.norm(g)
-    n_sup = int(round(B * support_frac))
+    n_sup = round(B * support_frac)
     n_wrap = B - n_sup
     pts, fi = trimesh.sample.sample_surface(m, max(B, 1) * 8, seed=int(rng.integers(2**31)))
     normals = m.face_normals[fi]
@@ -192,7 +197,7 @@ def initial_candidates(obj_v, obj_f, zones: HandZones, model, B: int, rng: np.ra
     ev_h, evec_h = np.linalg.eigh(P @ cov_h @ P)
     long_h = evec_h[:, -1]
     elong_h = ev_h[-1] / max(ev_h[-2], 1e-12)
-    go, tr, hp, names, nrms, fam = [], [], [], [], [], []
+    go, tr, names, nrms, fam = [], [], [], [], []
     # --- wrap family: prefer points the hand can reach from above/side (not table-side)
     ok = normals @ (-g) > -0.5
     order = np.concatenate([np.nonzero(ok)[0], np.nonzero(~ok)[0]])
@@ -488,7 +493,13 @@ def _sim_pieces(model, zones: HandZones) -> np.ndarray:
     fc = np.ascontiguousarray(getattr(model, "faces_closed", model.faces), np.int64)
     key = hashlib.sha1(tv.tobytes() + fc.tobytes() + zones.labels.astype(np.int64).tobytes()).hexdigest()
     if key not in _SIM_PIECES:
-        _SIM_PIECES[key] = Q.hand_clusters(zones.labels, tv, fc)
+        pose = PRESETS["power"][None]
+        if getattr(model, "side", "right") == "left":
+            pose = hand_limits.mirror_pose(pose)
+        with torch.no_grad():
+            pv = model(hand_pose=torch.tensor(pose, dtype=torch.float32)).vertices[0].numpy().astype(np.float64)
+            rest = model().vertices[0].numpy().astype(np.float64)
+        _SIM_PIECES[key] = Q.hand_clusters(zones.labels, np.stack([rest, pv]), fc)
     return _SIM_PIECES[key]
 
 
@@ -564,7 +575,7 @@ def _synthesize(object_mesh, n, rng, hand_model, fast, side, betas, n_candidates
     hand_f = np.asarray(getattr(model, "faces_closed", model.faces))
     B = n_candidates or (max(8, 2 * n) if fast else max(10, 2 * n + 4))
     iters = iters if iters is not None else (60 if fast else 100)
-    max_rounds = max_rounds if max_rounds is not None else 2
+    max_rounds = max_rounds if max_rounds is not None else 3
     be = np.zeros((B, 10)) if betas is None else np.broadcast_to(np.asarray(betas, float), (B, 10)).copy()
 
     sdf = ObjectSDF(ov, of)

@@ -33,6 +33,9 @@ def test_sdf_grid_matches_exact_near_surface():
     near = np.abs(ex) < 0.006
     assert np.abs(ex - gr)[near].max() < 0.75 * sdf.pitch + 1e-4
     assert np.all(np.sign(gr[np.abs(ex) > 0.004]) == np.sign(ex[np.abs(ex) > 0.004]))
+    # one query point gives the same as in a batch (point-cloud-utils alone gets it wrong)
+    k = int(np.argmin(ex))
+    assert exact_sdf(p[k], obj.vertices, obj.faces) == pytest.approx([ex[k]], abs=1e-9)
     # outside the grid the value keeps growing with the distance (attraction from far away)
     far = torch.tensor([[0.5, 0.0, 0.05], [1.0, 0.0, 0.05]])
     v = sdf(far).numpy()
@@ -115,7 +118,8 @@ def test_sim_hand_pieces_hug_the_hand_and_hold_only_real_grasps(hand):
     v = hand(hand_pose=torch.tensor(PRESETS["power"][None], dtype=torch.float32)).vertices[0].numpy().astype(np.float64)
     hulls = Q.hand_pieces(v, pieces)
     assert sum(len(h) for h in hulls) >= 0.99 * len(v)
-    # hull surfaces stay close to the real surface around the palm centre (where objects rest)
+    # hull surfaces stay close to the real surface around the palm centre (where objects rest):
+    # at most ~4 mm out (the webs between the finger bases, the thenar fold), mostly < 1.5 mm
     palm_c = v[z.zones["palm"]].mean(0)
     far = []
     for h in hulls:
@@ -124,7 +128,7 @@ def test_sim_hand_pieces_hug_the_hand_and_hold_only_real_grasps(hand):
         q = q[np.linalg.norm(q - palm_c, axis=1) < 0.03]
         if len(q):
             far.append(exact_sdf(q, v, f).max())
-    assert far and max(far) < 0.002
+    assert far and max(far) < 0.004 and np.median(far) < 0.0015
     # the palm turned to face -x, a box pressed 1 mm into it from one side only: nothing holds it
     R = trimesh.transformations.rotation_matrix(np.pi / 2, [0, 1, 0])[:3, :3]
     v0 = hand().vertices[0].numpy().astype(np.float64)
@@ -162,8 +166,8 @@ def test_vhacd_for_concave_object():
     assert so.method == "vhacd" and len(so.pieces) > 2
 
 
-@pytest.mark.parametrize("category", ["can", "cellphone"])
-def test_synthesis_fast_meets_goals(hand, category):
+@pytest.mark.parametrize("category,holds", [("can", True), ("cellphone", False), ("ball", True)])
+def test_synthesis_fast_meets_goals(hand, category, holds):
     obj = sample_object(category, 3)
     grasps = synthesize_grasps(obj, n=2, rng=0, hand_model=hand, fast=True)
     assert len(grasps) == 2 and [g.rank for g in grasps] == [0, 1]
@@ -178,6 +182,11 @@ def test_synthesis_fast_meets_goals(hand, category):
     assert q["search"]["rounds"] >= 1 and q["search"]["simulated"] >= 2
     # the best grasp meets the static goals (fast settings); the figures are re-measured here
     assert q["max_penetration_mm"] <= 2.0 and q["n_contact_regions"] >= 3 and q["min_distance_mm"] <= 5.0
+    # ... and holds the object in simulation (the ball fell out of every grasp of the first
+    # version). With the fast settings (60 steps) the phone of seed 3 still slides 4 cm: only the
+    # default settings hold it (bench/grasp.py), so it is checked for the static goals only.
+    if holds:
+        assert q["passes_goals"] and q["sim_displacement_cm"] <= 2.0
     s = exact_sdf(g.vertices, obj.vertices, obj.faces)
     assert max(-s.min(), 0) * 1000 == pytest.approx(q["max_penetration_mm"], abs=0.05)
     # hand parameters reproduce the vertices (object frame) and oTh maps the wrist
