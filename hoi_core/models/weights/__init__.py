@@ -1,0 +1,1 @@
+"""The shipped model weights (safetensors); a package so the files install with the wheel."""
