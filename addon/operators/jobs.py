@@ -101,12 +101,14 @@ class JobRun:
 
     def step(self, context) -> None:
         job = self.job
-        job.poll()
+        new_lines = job.poll()
         st = context.window_manager.hoi_job
+        # every progress value the child printed, even several between two timer ticks
+        for p in (process.parse_progress(line) for line in new_lines):
+            if p is not None and (not self.progress_seen or self.progress_seen[-1] != p):
+                self.progress_seen.append(p)
         if job.progress is not None:
             st.progress = job.progress
-            if not self.progress_seen or self.progress_seen[-1] != job.progress:
-                self.progress_seen.append(job.progress)
         last = job.lines[-1] if job.lines else "running"
         st.message = last[-120:]
         pct = f"{100 * job.progress:.0f}%" if job.progress is not None else "..."

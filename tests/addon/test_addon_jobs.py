@@ -216,7 +216,8 @@ def test_modal_job_timer_drives_render_to_import(registered, tmp_path):
         time.sleep(0.1)
     assert result == {"FINISHED"}
     assert any(0.0 < p < 1.0 for p in run.progress_seen), run.progress_seen  # 1/2 frames
-    assert run.progress_seen[-1] == 1.0 and any(0.0 < p < 1.0 for p in panel)
+    # the panel shows the latest value at each tick (the child may finish between two ticks)
+    assert run.progress_seen[-1] == 1.0 and panel == sorted(panel) and st.progress == 1.0
     assert run.imported == "HOI example" and "HOI example" in bpy.data.collections
     assert (planned / "frames" / "000001" / "views" / "01" / "rgb.png").is_file()
     assert not st.running and st.progress == 1.0 and run._timer is None and jobs._RUNNING["job"] is None
