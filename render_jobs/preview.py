@@ -3,7 +3,8 @@
 ``python -m render_jobs.preview ITEMS.json`` where ITEMS.json is
 ``{"items": [[label, result_dir], ...], "blend": path, "preview_dir": dir}``. Every result is imported
 with the add-on's importer (one collection each); the preview of a result is a Workbench render of
-that collection alone through the first camera of the first result (Cycles, 16 spp). Writes ``previews.json``
+that collection alone from a close-up camera on the wrist, seen from the side of the first
+result's first camera (Cycles, 16 spp). Writes ``previews.json``
 ({label: png}) beside ITEMS.json and saves the .blend (to a temporary name, then moved into place).
 Used by ``hoi demo``; needs a repository checkout (the add-on is imported from ``addon/``).
 """
@@ -38,6 +39,29 @@ def _objects(coll) -> list:
     return out
 
 
+def _close_up_camera(scene, view_cam, coll, distance: float = 0.4):
+    """A preview camera looking at the wrist from view 0's side, ``distance`` metres away (50 mm lens,
+    36 mm sensor: ~0.29 m across at the wrist), so hand and object fill the preview."""
+    import bpy
+    import mathutils
+
+    wrist = next((o for o in _objects(coll) if o.get("hoi_part") == "wTh" or o.name.startswith("wrist frame")), None)
+    if wrist is None:
+        return view_cam
+    target = wrist.matrix_world.translation
+    direction = (target - view_cam.matrix_world.translation).normalized()
+    data = bpy.data.cameras.new("HOI preview")
+    data.lens, data.sensor_width, data.sensor_fit = 50.0, 36.0, "HORIZONTAL"
+    data.clip_start, data.clip_end = 0.01, 100.0
+    cam = bpy.data.objects.new("HOI preview", data)
+    scene.collection.objects.link(cam)
+    cam.location = target - direction * distance
+    cam.rotation_euler = direction.to_track_quat("-Z", "Y").to_euler()
+    scene.render.resolution_x = scene.render.resolution_y = 256
+    scene.render.pixel_aspect_x = scene.render.pixel_aspect_y = 1.0
+    return cam
+
+
 def main(argv: list[str]) -> int:
     if len(argv) != 1:
         print("usage: python -m render_jobs.preview ITEMS.json", file=sys.stderr)
@@ -63,7 +87,7 @@ def main(argv: list[str]) -> int:
     if cam is None:
         print(f"{spec['items'][0][1]}: the first result has no camera to preview through", file=sys.stderr)
         return 1
-    scene.camera = cam
+    scene.camera = _close_up_camera(scene, cam, colls[0][1])
     # Cycles (CPU): Workbench needs an OpenGL context that headless machines may lack
     scene.render.engine = "CYCLES"
     scene.cycles.device = "CPU"
