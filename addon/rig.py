@@ -22,16 +22,10 @@ import numpy as np
 
 from . import core
 
-# MANO's 16 joints in kinematic order (hoi_core.hand uses the same names).
-JOINT_NAMES = (
-    "wrist",
-    "index1", "index2", "index3",
-    "middle1", "middle2", "middle3",
-    "pinky1", "pinky2", "pinky3",
-    "ring1", "ring2", "ring3",
-    "thumb1", "thumb2", "thumb3",
-)
-PARENTS = (-1, 0, 1, 2, 0, 4, 5, 0, 7, 8, 0, 10, 11, 0, 13, 14)
+# MANO's 16 joints in kinematic order and their parents: the hand model's own definition
+_skeleton = core._load("hand.skeleton")
+JOINT_NAMES = tuple(_skeleton.JOINT_NAMES)
+PARENTS = tuple(int(p) for p in _skeleton.PARENTS)
 # position of each MANO joint in manopth's 21-keypoint order (wrist, thumb x4, index x4, ...)
 JOINT_TO_KEYPOINT = (0, 5, 6, 7, 9, 10, 11, 17, 18, 19, 13, 14, 15, 1, 2, 3)
 # tail of each bone: its child joint, the fingertip keypoint for distal joints, middle1 for the wrist

@@ -41,29 +41,11 @@ def parse_shard(text: str | None) -> tuple[int, int]:
 
 
 def load_plan(root: str) -> list[dict]:
-    path = os.path.join(root, fmt.PLAN_JSON)
+    """The frames of ``root/plan.json`` (checked by ``hoi_core.data.format.read_plan``)."""
     try:
-        with open(path, encoding="utf-8") as f:
-            plan = json.load(f)
-    except FileNotFoundError:
-        raise JobError(f"{path}: not found (run `hoi plan JOB.toml --out {root}` first)") from None
-    except (OSError, json.JSONDecodeError) as e:
-        raise JobError(f"{path}: cannot read: {e}") from None
-    if not isinstance(plan, dict) or plan.get("format") != "hoi-plan":
-        raise JobError(f"{path}: not a hoi-plan file (format {plan.get('format') if isinstance(plan, dict) else None!r})")
-    if plan.get("version") != 1:
-        raise JobError(f"{path}: unsupported plan version {plan.get('version')!r} (this renderer knows 1)")
-    frames = plan.get("frames")
-    if not isinstance(frames, list):
-        raise JobError(f"{path}: 'frames' must be a list")
-    seen = set()
-    for k, fr in enumerate(frames):
-        if not isinstance(fr, dict) or not isinstance(fr.get("id"), str) or not isinstance(fr.get("scene"), str):
-            raise JobError(f"{path}: frames[{k}] needs string 'id' and 'scene'")
-        if fr["id"] in seen or "/" in fr["id"] or fr["id"].startswith("."):
-            raise JobError(f"{path}: frames[{k}].id {fr['id']!r} is duplicated or not a plain name")
-        seen.add(fr["id"])
-    return frames
+        return fmt.read_plan(root)["frames"]
+    except fmt.PlanError as e:
+        raise JobError(str(e)) from None
 
 
 def read_index(root: str) -> list[dict]:

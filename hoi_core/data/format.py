@@ -29,7 +29,10 @@ Standard library only: ``render_jobs`` (inside Blender) writes with these names 
 """
 from __future__ import annotations
 
+import json
 import os
+
+from hoi_core.errors import InputError
 
 FORMAT = "hoi-dataset"
 VERSION = 1
@@ -41,6 +44,8 @@ NORMAL_BACKGROUND = (0.0, 0.0, 0.0)
 
 DATASET_JSON = "dataset.json"
 PLAN_JSON = "plan.json"
+PLAN_FORMAT = "hoi-plan"
+PLAN_VERSION = 1
 JOB_TOML = "job.toml"
 INDEX = "index.jsonl"
 ERRORS = "errors.jsonl"
@@ -106,3 +111,43 @@ def annotations_wTh(annotations: dict, where: str = ANNOTATIONS_JSON):
         return annotations["hand"]["wTh"]
     except (KeyError, TypeError):
         raise KeyError(f"{where}: no hand.wTh") from None
+
+
+class PlanError(InputError):
+    """A planned folder whose ``plan.json`` is missing or malformed (the message names the file)."""
+
+
+def read_plan(root) -> dict:
+    """Read and check ``ROOT/plan.json`` (written by ``hoi plan``); the one reader of the plan format,
+    used by the planner and by the renderer (standard library only, so it runs inside Blender).
+
+    Each frame needs string ``id`` (a plain, unique folder name) and ``scene``; ``split`` and
+    ``index`` are optional for readers. Raises :class:`PlanError`.
+    """
+    root = str(root)
+    path = os.path.join(root, PLAN_JSON)
+    try:
+        with open(path, encoding="utf-8") as f:
+            doc = json.load(f)
+    except FileNotFoundError:
+        raise PlanError(f"{path}: not found — no plan.json (run `hoi plan JOB.toml --out {root}` first)") from None
+    except (OSError, json.JSONDecodeError) as e:
+        raise PlanError(f"{path}: cannot read: {e}") from None
+    if not isinstance(doc, dict) or doc.get("format") != PLAN_FORMAT:
+        fmt_ = doc.get("format") if isinstance(doc, dict) else None
+        raise PlanError(f"{path}: not a {PLAN_FORMAT} file (format {fmt_!r})")
+    if doc.get("version") != PLAN_VERSION:
+        raise PlanError(f"{path}: unsupported plan version {doc.get('version')!r} (this reader knows {PLAN_VERSION})")
+    frames = doc.get("frames")
+    if not isinstance(frames, list):
+        raise PlanError(f"{path}: 'frames' must be a list")
+    seen = set()
+    for k, fr in enumerate(frames):
+        if not isinstance(fr, dict) or not isinstance(fr.get("id"), str) or not isinstance(fr.get("scene"), str):
+            raise PlanError(f"{path}: frames[{k}] needs string 'id' and 'scene'")
+        if "split" in fr and not isinstance(fr["split"], str):
+            raise PlanError(f"{path}: frames[{k}].split must be a string")
+        if fr["id"] in seen or "/" in fr["id"] or fr["id"].startswith("."):
+            raise PlanError(f"{path}: frames[{k}].id {fr['id']!r} is duplicated or not a plain name")
+        seen.add(fr["id"])
+    return doc

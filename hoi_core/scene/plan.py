@@ -28,13 +28,12 @@ import time
 import traceback
 from dataclasses import dataclass, field
 
+from hoi_core.data.format import PLAN_FORMAT, PLAN_VERSION, read_plan  # noqa: F401 (read_plan re-exported)
 from hoi_core.errors import InputError
 from hoi_core.scene import spec as S
 
 log = logging.getLogger("hoi.plan")
 
-PLAN_FORMAT = "hoi-plan"
-PLAN_VERSION = 1
 
 
 @dataclass
@@ -227,27 +226,6 @@ def write_plan_index(job, out_dir: str) -> dict:
         doc = {"format": PLAN_FORMAT, "version": PLAN_VERSION, "job": job.name, "seed": job.seed,
                "n_frames": job.frames, "frames": _planned_frames(job, out_dir)}
         _atomic_write_text(os.path.join(out_dir, "plan.json"), json.dumps(doc, indent=1) + "\n")
-    return doc
-
-
-def read_plan(out_dir: str) -> dict:
-    """Read and check ``plan.json`` of a planned folder."""
-    p = os.path.join(out_dir, "plan.json")
-    try:
-        with open(p, encoding="utf-8") as f:
-            doc = json.load(f)
-    except FileNotFoundError:
-        raise InputError(f"{out_dir}: no plan.json (run `hoi plan JOB.toml --out {out_dir}` first)") from None
-    except (OSError, json.JSONDecodeError) as e:
-        raise InputError(f"{p}: unreadable: {e}") from None
-    if doc.get("format") != PLAN_FORMAT or doc.get("version") != PLAN_VERSION:
-        raise InputError(f"{p}: not a {PLAN_FORMAT} v{PLAN_VERSION} file "
-                         f"(format {doc.get('format')!r}, version {doc.get('version')!r})")
-    if not isinstance(doc.get("frames"), list):
-        raise InputError(f"{p}: 'frames' must be a list")
-    for k, fr in enumerate(doc["frames"]):
-        if not isinstance(fr, dict) or not all(isinstance(fr.get(key), str) for key in ("id", "split", "scene")):
-            raise InputError(f"{p}: frames[{k}] needs string id, split and scene")
     return doc
 
 

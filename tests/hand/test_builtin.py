@@ -219,13 +219,15 @@ def test_bad_inputs(right):
         numpy_hand.builtin_arrays("middle")
 
 
-def test_cuda_if_available(right):
-    if not torch.cuda.is_available():
-        return  # CPU-only machine: the CPU path is covered by every other test
-    m = HandModel.builtin().cuda()
-    out = m(hand_pose=torch.tensor(poses.PRESETS["fist"][None], dtype=torch.float32).cuda())
-    ref = HandModel.builtin()(hand_pose=torch.tensor(poses.PRESETS["fist"][None], dtype=torch.float32))
-    torch.testing.assert_close(out.vertices.cpu(), ref.vertices, atol=1e-5, rtol=0)
+@pytest.mark.parametrize("device", ["cpu"] + (["cuda"] if torch.cuda.is_available() else []))
+def test_device_forward_matches_numpy(device):
+    """The torch model on each available device (CPU always, CUDA where present) equals the
+    torch-free numpy forward."""
+    pose = np.asarray(poses.PRESETS["fist"], dtype=np.float64)
+    m = HandModel.builtin().to(device)
+    out = m(hand_pose=torch.tensor(pose[None], dtype=torch.float32, device=device))
+    v_ref, _ = numpy_hand.forward_numpy(numpy_hand.builtin_arrays(), hand_pose=pose)
+    np.testing.assert_allclose(out.vertices[0].cpu().numpy(), v_ref, atol=1e-5, rtol=0)
 
 
 def test_numpy_path_imports_no_torch_scipy_trimesh():
