@@ -1,4 +1,5 @@
-"""``hoi dataset sdf DIR --res 64``: hand and object TSDFs in the hand-frame grid for every frame.
+"""``hoi dataset sdf DIR --res 64``: hand and object TSDFs in the hand-frame grid for every frame;
+``hoi dataset sdf-bank``: synthetic TSDF pairs for autoencoder training (hoi_core.train.sdf_bank).
 
 Writes ``frames/<id>/sdf_<res>.npz`` (arrays ``hand``, ``object`` (R,R,R) float32, negative inside,
 clipped to ±trunc, plus grid metadata), atomically; frames already done are skipped.
@@ -25,6 +26,24 @@ def register(sub) -> None:
     p.add_argument("--overwrite", action="store_true", help="recompute frames that already have the file")
     p.set_defaults(func=run_sdf)
 
+    p = g.add_parser("sdf-bank", help="synthetic hand/object TSDFs for autoencoder training (no rendering)",
+                     description="Write N hand/object TSDF pairs in the hand-frame grid, each from a seeded "
+                                 "perturbation of a training frame's grasp (hand pose + noise or a pose drawn "
+                                 "inside the joint limits, random shape, a new procedural object placed where "
+                                 "the template's object was). The folder reads like a dataset for "
+                                 "`hoi train ae --dataset`. Resumable; see hoi_core/train/sdf_bank.py.")
+    p.add_argument("--out", required=True, help="bank folder (bank.json, index.jsonl, frames/<id>/sdf_<res>.npz)")
+    p.add_argument("--templates", action="append", required=True, metavar="DATASET",
+                   help="rendered dataset whose training frames supply grasps (repeatable)")
+    p.add_argument("--n", type=int, required=True, help="number of samples")
+    p.add_argument("--res", type=int, default=64, help="grid resolution (default 64)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--categories", default="", help="comma-separated object categories (default: the ObMan ones)")
+    p.add_argument("--template-split", default="train", help="split of the template frames (default train)")
+    p.add_argument("--shard", default="0/1", metavar="i/n", help="write only samples with index %% n == i")
+    p.add_argument("--no-progress", action="store_true")
+    p.set_defaults(func=run_bank)
+
 
 def run_sdf(args) -> int:
     from hoi_core.geometry.dataset_sdf import process_dataset
@@ -35,4 +54,23 @@ def run_sdf(args) -> int:
           f"{len(rep['failed'])} failed (of {rep['frames']} frames)")
     for fid, reason in rep["failed"][:20]:
         print(f"  failed {fid}: {reason}", file=sys.stderr)
+    return 1 if rep["failed"] else 0
+
+
+def run_bank(args) -> int:
+    from hoi_core.errors import InputError
+    from hoi_core.train.sdf_bank import BankSettings, build_bank
+
+    try:
+        k, m = (int(x) for x in args.shard.split("/"))
+    except ValueError:
+        raise InputError(f"--shard {args.shard!r}: expected i/n, e.g. 0/2") from None
+    cats = tuple(c.strip() for c in args.categories.split(",") if c.strip())
+    st = BankSettings(res=args.res, categories=cats, template_split=args.template_split,
+                      templates=tuple(args.templates))
+    rep = build_bank(args.out, args.n, seed=args.seed, settings=st, shard=(k, m), progress=not args.no_progress)
+    print(f"sdf bank: {rep['written']} written, {rep['skipped']} already done, {len(rep['failed'])} failed "
+          f"(shard {k}/{m} of {rep['n']} samples)")
+    for sid, reason in rep["failed"][:20]:
+        print(f"  failed {sid}: {reason}", file=sys.stderr)
     return 1 if rep["failed"] else 0

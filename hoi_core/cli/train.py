@@ -21,7 +21,9 @@ def _overrides(items) -> dict:
 
 
 def _common(p: argparse.ArgumentParser, steps: int):
-    p.add_argument("--dataset", required=True, help="rendered dataset folder (with frames/*/sdf_<res>.npz)")
+    p.add_argument("--dataset", required=True, action="append",
+                   help="rendered dataset folder (with frames/*/sdf_<res>.npz); repeat to train on several "
+                        "(for `train ae` also an `hoi dataset sdf-bank` folder)")
     p.add_argument("--out", required=True, help="run folder: model.safetensors, train_state.safetensors, log.jsonl")
     p.add_argument("--config", default="cpu", help="preset: cpu (default, sized for 2 CPU cores), paper, tiny")
     p.add_argument("--set", action="append", metavar="KEY=VALUE", help="override one config field (repeatable)")
@@ -52,7 +54,9 @@ def register(sub):
     p.add_argument("--ae-hand", help="trained hand P-VQ-VAE checkpoint (model.safetensors of `hoi train ae --part hand`)")
     p.add_argument("--ae-object", help="trained object P-VQ-VAE checkpoint")
     p.add_argument("--backbone", help="optional torchvision-format resnet18 weights (.safetensors; resnet_width 64)")
-    p.add_argument("--jitter", type=float, default=0.15, help="brightness/contrast jitter amplitude (0 = off)")
+    p.add_argument("--jitter", type=float, default=0.15, help="brightness/contrast/colour jitter amplitude (0 = off)")
+    p.add_argument("--crop-jitter", type=float, default=0.0,
+                   help="random crop scale/shift around the grid, as a fraction of the crop (0 = off; 0.1 typical)")
     p.set_defaults(func=cmd_svho)
 
 
@@ -79,6 +83,7 @@ def cmd_svho(args) -> int:
     r = train_svho(args.dataset, args.ae_hand, args.ae_object, args.out, preset=args.config, steps=args.steps,
                    batch=args.batch, lr=args.lr, seed=args.seed, split=None if args.split == "all" else args.split,
                    resume=args.resume, ckpt_every=args.ckpt_every, log_every=args.log_every, device=args.device,
-                   backbone=args.backbone, overrides=_overrides(args.set), jitter=args.jitter, quiet=args.quiet)
+                   backbone=args.backbone, overrides=_overrides(args.set), jitter=args.jitter,
+                   crop_jitter=args.crop_jitter, quiet=args.quiet)
     print(f"checkpoint: {r['checkpoint']} (step {r['step']})")
     return 0

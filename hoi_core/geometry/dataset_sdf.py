@@ -84,24 +84,28 @@ def frame_tsdf(frame_dir, res: int = 64, trunc: float | None = None, sign: str =
     return out
 
 
-def write_frame_sdf(frame_dir, res: int = 64, trunc: float | None = None, sign: str = "auto") -> Path:
-    frame_dir = Path(frame_dir)
-    trunc = DEFAULT_TRUNC if trunc is None else float(trunc)
-    grids = frame_tsdf(frame_dir, res, trunc, sign)
-    g = hand_grid(res)
-    target = frame_dir / sdf_filename(res)
-    tmp = frame_dir / f"{TEMP_PREFIX}{target.stem}-{os.getpid()}.npz"
+def write_sdf_npz(target, hand: np.ndarray, obj: np.ndarray, grid, trunc: float) -> Path:
+    """Write one ``sdf_<res>.npz`` (arrays + grid metadata) atomically: a temporary file, then rename."""
+    target = Path(target)
+    tmp = target.with_name(f"{TEMP_PREFIX}{target.stem}-{os.getpid()}.npz")
     try:
         with open(tmp, "wb") as fh:
-            np.savez_compressed(fh, hand=grids["hand"], object=grids["object"],
-                                grid_res=np.int32(g.res), grid_center=np.asarray(g.center),
-                                grid_side=np.float64(g.side), trunc=np.float64(trunc),
+            np.savez_compressed(fh, hand=hand, object=obj,
+                                grid_res=np.int32(grid.res), grid_center=np.asarray(grid.center),
+                                grid_side=np.float64(grid.side), trunc=np.float64(trunc),
                                 frame=np.str_("h"), version=np.int32(SDF_VERSION))
         os.replace(tmp, target)
     finally:
         if tmp.exists():
             tmp.unlink()
     return target
+
+
+def write_frame_sdf(frame_dir, res: int = 64, trunc: float | None = None, sign: str = "auto") -> Path:
+    frame_dir = Path(frame_dir)
+    trunc = DEFAULT_TRUNC if trunc is None else float(trunc)
+    grids = frame_tsdf(frame_dir, res, trunc, sign)
+    return write_sdf_npz(frame_dir / sdf_filename(res), grids["hand"], grids["object"], hand_grid(res), trunc)
 
 
 def load_frame_sdf(path) -> dict:

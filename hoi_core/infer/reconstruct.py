@@ -179,12 +179,12 @@ def reconstruct_frame(frame, checkpoint, views: str | None = None, fusion: str =
     if model is None:
         model, meta = SVHO.load(checkpoint)
     t_load = time.perf_counter() - t0
-    torch.set_grad_enabled(False)
     t0 = time.perf_counter()
     vdata, wTh = load_frame_views(frame, names)
     t_read = time.perf_counter() - t0
-    pred = predict_views(model, vdata, wTh)
-    rec = reconstruct_from_predictions(model, pred, None, fusion, res, decode)
+    with torch.no_grad():  # scoped: a global set_grad_enabled(False) leaked into later training
+        pred = predict_views(model, vdata, wTh)
+        rec = reconstruct_from_predictions(model, pred, None, fusion, res, decode)
     meshes = {}
     reasons = {}
     for p in PARTS:

@@ -68,11 +68,14 @@ def project(points_h: torch.Tensor, cTh: torch.Tensor, K: torch.Tensor):
 
 def crop_to_grid(image: np.ndarray, K: np.ndarray, cTh: np.ndarray, size: int,
                  center=(0.06, 0.0, -0.03), side: float = 0.32, mask: np.ndarray | None = None,
-                 margin: float = 1.05, where: str = "view"):
+                 margin: float = 1.05, where: str = "view", shift=(0.0, 0.0)):
     """Square crop around the projection of the hand-frame grid cube, resampled to size × size.
 
     image (H, W, 3) uint8, K (3, 3), cTh (4, 4). Returns (crop float32 (3, S, S) in [0, 1], K_crop,
     mask_crop int64 (S, S) or None). Pixels outside the image are black (mask: background).
+    ``margin`` scales the crop about the cube's projection and ``shift`` moves its centre by that
+    fraction of the crop's half-width (training augmentation; K_crop follows, so pixel-aligned
+    features stay exact).
     """
     img = np.asarray(image)
     if img.ndim != 3 or img.shape[2] not in (3, 4):
@@ -87,7 +90,7 @@ def crop_to_grid(image: np.ndarray, K: np.ndarray, cTh: np.ndarray, size: int,
     uv = uv[:, :2] / uv[:, 2:3]
     lo, hi = uv.min(0), uv.max(0)
     half = 0.5 * float(max(hi - lo)) * margin
-    cx, cy = 0.5 * (lo + hi)
+    cx, cy = 0.5 * (lo + hi) + half * np.asarray(shift, dtype=np.float64)
     x0, y0 = cx - half, cy - half
     s = size / (2 * half)  # crop pixels per image pixel
     S = np.array([[s, 0, -x0 * s], [0, s, -y0 * s], [0, 0, 1.0]])

@@ -43,7 +43,8 @@ def train_ae(dataset, part: str, out, preset: str = "cpu", steps: int = 2000, ba
     else:
         model = PVQVAE(pvqvae_config(preset, **(overrides or {}))).train()
     cfg = model.cfg
-    frames = frames_with_sdf(dataset, cfg.res, split)
+    datasets = [dataset] if isinstance(dataset, (str, Path)) else list(dataset)
+    frames = frames_with_sdf(datasets, cfg.res, split)
     model.to(dev)
     opt = torch.optim.Adam(model.parameters(), lr=lr)
     rng = np.random.default_rng(seed)
@@ -58,7 +59,7 @@ def train_ae(dataset, part: str, out, preset: str = "cpu", steps: int = 2000, ba
     else:
         order, pos = [], 0
     prog = common.Progress(run, steps, step, batch, log_every, quiet)
-    info = {"part": part, "dataset": str(Path(dataset).resolve()), "split": split, "n_frames": len(frames),
+    info = {"part": part, "dataset": [str(Path(d).resolve()) for d in datasets], "split": split, "n_frames": len(frames),
             "seed": seed, "lr": lr, "batch": batch, "device": str(dev)}
     t_start = time.perf_counter()
 

@@ -74,6 +74,11 @@ def load_sdf(frame: Path, res: int, part: str) -> np.ndarray:
 
 
 def frames_with_sdf(dataset, res: int, split: str | None = None) -> list[Path]:
+    """Frames with ``sdf_<res>.npz`` of one dataset folder or of several (a list), in order."""
+    if isinstance(dataset, (list, tuple)):
+        if not dataset:
+            raise InputError("--dataset: give at least one dataset folder")
+        return [f for d in dataset for f in frames_with_sdf(d, res, split)]
     frames = list_frames(dataset, split)
     have = [f for f in frames if (f / sdf_name(res)).is_file()]
     if not have:

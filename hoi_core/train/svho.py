@@ -38,21 +38,23 @@ def encode_targets(ae, frames, part: str, batch: int = 8) -> np.ndarray:
     return np.concatenate(out)
 
 
-def prepare_sample(frame: Path, view: str, size: int, center, side, wTh=None, with_mask: bool = True):
+def prepare_sample(frame: Path, view: str, size: int, center, side, wTh=None, with_mask: bool = True,
+                   margin: float = 1.05, shift=(0.0, 0.0)):
     """(image (3,S,S) float32, K_crop (3,3), cTh (4,4), mask (S,S) int64 | None) for one view."""
     from hoi_core.models.svho import crop_to_grid
     v = load_view(frame, view, with_mask=with_mask)
     wTh = frame_wTh(frame) if wTh is None else wTh
     cTh = v.cTw @ wTh
     img, Kc, m = crop_to_grid(v.image, v.K, cTh, size, center, side, mask=v.mask,
-                              where=f"{frame}/views/{view}")
+                              where=f"{frame}/views/{view}", margin=margin, shift=shift)
     return img, Kc, cTh, m
 
 
 def train_svho(dataset, ae_hand, ae_object, out, preset: str = "cpu", steps: int = 2000, batch: int = 8,
                lr: float = 1e-3, seed: int = 0, split: str | None = "train", resume: bool = False,
                ckpt_every: int = 200, log_every: int = 20, device: str = "auto", backbone: str | None = None,
-               overrides: dict | None = None, jitter: float = 0.15, quiet: bool = False) -> dict:
+               overrides: dict | None = None, jitter: float = 0.15, crop_jitter: float = 0.0,
+               quiet: bool = False) -> dict:
     import torch
 
     from hoi_core.models.configs import svho_config
@@ -84,7 +86,8 @@ def train_svho(dataset, ae_hand, ae_object, out, preset: str = "cpu", steps: int
         info0 = {}
     cfg = model.cfg
     res = model.ae_hand.cfg.res
-    frames = frames_with_sdf(dataset, res, split)
+    datasets = [dataset] if isinstance(dataset, (str, Path)) else list(dataset)
+    frames = frames_with_sdf(datasets, res, split)
     t0 = time.perf_counter()
     z_h = encode_targets(model.ae_hand, frames, "hand")
     z_o = encode_targets(model.ae_object, frames, "object")
@@ -92,7 +95,7 @@ def train_svho(dataset, ae_hand, ae_object, out, preset: str = "cpu", steps: int
     wThs = [frame_wTh(f) for f in frames]
     samples = [(i, v) for i, f in enumerate(frames) for v in view_names(f)]
     if not samples:
-        raise InputError(f"--dataset {dataset}: frames have no views")
+        raise InputError(f"--dataset {', '.join(map(str, datasets))}: frames have no views")
     empty_frac = float(np.mean(np.concatenate([z_h.ravel(), z_o.ravel()]) == 0))
     if not quiet:
         print(f"{len(frames)} frames, {len(samples)} views; targets encoded in {t_targets:.1f} s; "
@@ -107,9 +110,9 @@ def train_svho(dataset, ae_hand, ae_object, out, preset: str = "cpu", steps: int
         st = common.load_train_state(run / common.STATE, opt, rng, gen, model)
         step, order, pos = st["step"], list(st["extra"]["order"]), int(st["extra"]["pos"])
     prog = common.Progress(run, steps, step, batch, log_every, quiet)
-    info = {"dataset": str(Path(dataset).resolve()), "split": split, "n_frames": len(frames),
+    info = {"dataset": [str(Path(d).resolve()) for d in datasets], "split": split, "n_frames": len(frames),
             "n_views": len(samples), "seed": seed, "lr": lr, "batch": batch, "device": str(dev),
-            "empty_fraction": round(empty_frac, 4), "backbone_init": backbone or info0.get("backbone_init") or "scratch"}
+            "empty_fraction": round(empty_frac, 4), "jitter": jitter, "crop_jitter": crop_jitter, "backbone_init": backbone or info0.get("backbone_init") or "scratch"}
     t_start = time.perf_counter()
 
     def save(step_now: int):
@@ -127,12 +130,19 @@ def train_svho(dataset, ae_hand, ae_object, out, preset: str = "cpu", steps: int
             pos += 1
         imgs, Ks, cThs, masks = [], [], [], []
         for fi, vname in items:
+            margin, shift = 1.05, (0.0, 0.0)
+            if crop_jitter > 0:
+                # crop scale and position: the model must find the grid from the camera, not
+                # from where the wrist crop happens to put it
+                margin = 1.05 * (1.0 + rng.uniform(-0.5, 1.0) * crop_jitter)
+                shift = tuple(rng.uniform(-crop_jitter, crop_jitter, 2))
             img, Kc, cTh, m = prepare_sample(frames[fi], vname, cfg.image_size, cfg.grid_center,
-                                             cfg.grid_side, wThs[fi])
+                                             cfg.grid_side, wThs[fi], margin=margin, shift=shift)
             if jitter > 0:
                 a = 1.0 + rng.uniform(-jitter, jitter)
                 b = rng.uniform(-jitter, jitter) * 0.5
-                img = np.clip(img * a + b, 0.0, 1.0)
+                gain = 1.0 + rng.uniform(-jitter, jitter, (3, 1, 1)) * 0.5  # colour balance
+                img = np.clip(img * a * gain + b, 0.0, 1.0)
             imgs.append(img)
             Ks.append(Kc)
             cThs.append(cTh)
