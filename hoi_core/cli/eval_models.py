@@ -13,8 +13,8 @@ def register(sub):
                      description="Encode each test frame's GT TSDF with the P-VQ-VAE, decode, mesh, and "
                                  "compare with the GT meshes in the hand frame.")
     p.add_argument("--dataset", required=True)
-    p.add_argument("--ae-hand", help="hand P-VQ-VAE checkpoint")
-    p.add_argument("--ae-object", help="object P-VQ-VAE checkpoint")
+    p.add_argument("--ae-hand", help="hand P-VQ-VAE checkpoint (or an SVHO checkpoint: its hand autoencoder)")
+    p.add_argument("--ae-object", help="object P-VQ-VAE checkpoint (or an SVHO checkpoint)")
     p.add_argument("--out", required=True, help="folder for ae.md, ae.csv, ae.json")
     p.add_argument("--split", default="test", help="split to evaluate ('all' for every frame)")
     p.add_argument("--max-frames", type=int, default=None)
@@ -30,6 +30,8 @@ def register(sub):
     p.add_argument("--out", required=True, help="folder for multiview.{md,csv,json,png}")
     p.add_argument("--repeats", type=int, default=6)
     p.add_argument("--max-views", type=int, default=8)
+    p.add_argument("--views", default=None, metavar="1,2,4,8",
+                   help="evaluate only these view counts (default: 1 … --max-views)")
     p.add_argument("--fusion", default="mean,confidence,mask", help="comma-separated fusions to compare")
     p.add_argument("--align", default="gf,hand-frame", help="comma-separated alignments")
     p.add_argument("--split", default="test", help="split to evaluate ('all' for every frame)")
@@ -51,5 +53,15 @@ def cmd_multiview(args) -> int:
     from hoi_core.infer.evaluation import eval_multiview
     eval_multiview(args.dataset, args.checkpoint, args.out, args.repeats, args.max_views, _list(args.fusion),
                    _list(args.align), None if args.split == "all" else args.split, args.max_frames, args.res,
-                   args.samples, args.seed)
+                   args.samples, args.seed, view_counts=_counts(args.views))
     return 0
+
+
+def _counts(spec):
+    if not spec:
+        return None
+    try:
+        return [int(x) for x in spec.split(",") if x.strip()]
+    except ValueError:
+        from hoi_core.errors import InputError
+        raise InputError(f"--views {spec!r}: expected comma-separated integers, e.g. 1,2,4,8") from None

@@ -38,6 +38,9 @@ def _common(p: argparse.ArgumentParser, steps: int):
     p.add_argument("--device", default="auto", help="auto (cuda if available), cpu, cuda")
     p.add_argument("--threads", type=int, default=0, help="torch CPU threads (0 = torch's default)")
     p.add_argument("--quiet", action="store_true")
+    p.add_argument("--init", metavar="CKPT",
+                   help="fine-tune: start from this checkpoint's weights (train ae: a P-VQ-VAE or an SVHO "
+                        "checkpoint, whose autoencoder of --part is used; train svho: an SVHO checkpoint)")
 
 
 def register(sub):
@@ -72,7 +75,8 @@ def cmd_ae(args) -> int:
     r = train_ae(args.dataset, args.part, args.out, preset=args.config, steps=args.steps, batch=args.batch,
                  lr=args.lr, seed=args.seed, split=None if args.split == "all" else args.split,
                  resume=args.resume, ckpt_every=args.ckpt_every, log_every=args.log_every,
-                 device=args.device, overrides=_overrides(args.set), quiet=args.quiet)
+                 device=args.device, overrides=_overrides(args.set), quiet=args.quiet,
+                 init=args.init)
     print(f"checkpoint: {r['checkpoint']} (step {r['step']})")
     return 0
 
@@ -84,6 +88,6 @@ def cmd_svho(args) -> int:
                    batch=args.batch, lr=args.lr, seed=args.seed, split=None if args.split == "all" else args.split,
                    resume=args.resume, ckpt_every=args.ckpt_every, log_every=args.log_every, device=args.device,
                    backbone=args.backbone, overrides=_overrides(args.set), jitter=args.jitter,
-                   crop_jitter=args.crop_jitter, quiet=args.quiet)
+                   crop_jitter=args.crop_jitter, quiet=args.quiet, init=args.init)
     print(f"checkpoint: {r['checkpoint']} (step {r['step']})")
     return 0

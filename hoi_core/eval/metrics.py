@@ -190,13 +190,15 @@ def icp_scale_translation(src: np.ndarray, dst: np.ndarray, max_iter: int = 100,
     s = rd / rs if rs > 0 else 1.0
     t = cd - s * cs
     dtree = cKDTree(dst)
+    stree = cKDTree(src)   # s·src + t is a similarity of src: its nearest neighbours are src's
     prev = np.inf
     rms = np.inf
     it = 0
     for it in range(1, max_iter + 1):
         cur = s * src + t
         d1, i1 = dtree.query(cur, k=1)            # src → dst
-        d2, i2 = cKDTree(cur).query(dst, k=1)     # dst → src
+        d2, i2 = stree.query((dst - t) / s, k=1)  # dst → src, in src's coordinates
+        d2 = abs(s) * d2
         rms = float(np.sqrt((np.sum(d1 ** 2) + np.sum(d2 ** 2)) / (len(d1) + len(d2))))
         if rms < rms_stop or prev - rms < tol:
             break
@@ -207,7 +209,8 @@ def icp_scale_translation(src: np.ndarray, dst: np.ndarray, max_iter: int = 100,
         xm, ym = X.mean(0), Y.mean(0)
         Xc, Yc = X - xm, Y - ym
         den = np.sum(Xc * Xc)
-        s = float(np.sum(Xc * Yc) / den) if den > 0 else s
+        s_new = float(np.sum(Xc * Yc) / den) if den > 0 else s
+        s = s_new if s_new > 1e-6 else s   # a similarity needs s > 0
         t = ym - s * xm
     return Alignment("gf", float(s), np.asarray(t, dtype=np.float64), it, rms)
 

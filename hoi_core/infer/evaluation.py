@@ -82,14 +82,14 @@ def eval_ae(dataset, out, ae_hand=None, ae_object=None, split: str | None = "tes
 
     from hoi_core.geometry.grid import GridSpec
     from hoi_core.geometry.marching import grid_to_mesh
-    from hoi_core.models.pvqvae import PVQVAE
+    from hoi_core.train.ae import load_init_ae
 
     if ae_hand is None and ae_object is None:
         raise InputError("hoi eval ae needs --ae-hand and/or --ae-object")
     aes = {}
     for part, path in (("hand", ae_hand), ("object", ae_object)):
         if path:
-            aes[part] = PVQVAE.load(path)[0]
+            aes[part] = load_init_ae(path, part).eval()   # a P-VQ-VAE or an SVHO checkpoint
     ae_res = {a.cfg.res for a in aes.values()}
     if len(ae_res) != 1:
         raise InputError("--ae-hand and --ae-object have different resolutions")
@@ -153,7 +153,9 @@ def eval_ae(dataset, out, ae_hand=None, ae_object=None, split: str | None = "tes
 
 def eval_multiview(dataset, checkpoint, out, repeats: int = 6, max_views: int = 8, fusions=("mean",),
                    aligns=("gf", "hand-frame"), split: str | None = "test", max_frames: int | None = None,
-                   res: int | None = None, n_samples: int = 30000, seed: int = 0, quiet: bool = False) -> dict:
+                   res: int | None = None, n_samples: int = 30000, seed: int = 0, quiet: bool = False,
+                   view_counts=None) -> dict:
+    """``view_counts``: evaluate only these numbers of views (e.g. (1, 2, 4, 8)); default 1 … max_views."""
     from hoi_core.infer.reconstruct import load_frame_views, predict_views, reconstruct_from_predictions
     from hoi_core.models.svho import FUSIONS, SVHO
     from hoi_core.train.datasets import view_names
@@ -166,6 +168,9 @@ def eval_multiview(dataset, checkpoint, out, repeats: int = 6, max_views: int = 
             raise InputError(f"--align {a!r}: choose gf or hand-frame")
     if repeats < 1 or max_views < 1:
         raise InputError("--repeats and --max-views must be positive")
+    counts = sorted(set(int(v) for v in view_counts)) if view_counts else list(range(1, max_views + 1))
+    if not counts or counts[0] < 1:
+        raise InputError(f"--views {view_counts}: view counts must be positive integers")
     model, meta = SVHO.load(checkpoint)
     frames = list_frames(dataset, split)
     if max_frames:
@@ -184,7 +189,7 @@ def eval_multiview(dataset, checkpoint, out, repeats: int = 6, max_views: int = 
         pred = predict_views(model, vdata, wTh)
         gt = gt_meshes_h(frame)
         cache: dict = {}
-        for v in range(1, min(max_views, len(names)) + 1):
+        for v in [c for c in counts if c <= len(names)]:
             for r in range(repeats):
                 subset = sorted(rng.choice(len(names), size=v, replace=False).tolist())
                 for fusion in fusions:

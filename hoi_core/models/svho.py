@@ -169,6 +169,15 @@ class SVHO(nn.Module):
         self.ae_object.eval()
         return self
 
+    def load_heads_from(self, other: "SVHO") -> "SVHO":
+        """Copy every trainable tensor (backbone, features, heads) of ``other`` (same config)."""
+        sd = {k: v for k, v in other.state_dict().items() if not k.startswith(("ae_hand.", "ae_object."))}
+        missing, unexpected = self.load_state_dict(sd, strict=False)
+        bad = [k for k in missing if not k.startswith(("ae_hand.", "ae_object."))]
+        if bad or unexpected:
+            raise InputError(f"SVHO weights do not match: missing {bad[:3]}, unexpected {unexpected[:3]}")
+        return self
+
     def trainable_parameters(self):
         return [p for n, p in self.named_parameters() if not n.startswith(("ae_hand.", "ae_object."))]
 

@@ -19,10 +19,33 @@ from hoi_core.train import common
 from hoi_core.train.datasets import PARTS, frames_with_sdf, load_sdf
 
 
+def load_init_ae(path, part: str):
+    """The P-VQ-VAE of ``part`` from a P-VQ-VAE checkpoint or an SVHO checkpoint (which embeds both)."""
+    from hoi_core.models.checkpoint import read_header
+    from hoi_core.models.pvqvae import PVQVAE
+
+    kind = read_header(path).get("kind")
+    if kind == "pvqvae":
+        model, meta = PVQVAE.load(path)
+        got = meta.get("info", {}).get("part")
+        if got not in (None, part):
+            raise InputError(f"--init {path}: is an autoencoder of the {got!r} part, not {part!r}")
+        return model
+    if kind == "svho":
+        from hoi_core.models.svho import SVHO
+        model = getattr(SVHO.load(path)[0], f"ae_{part}")
+        for p in model.parameters():   # SVHO keeps its autoencoders frozen
+            p.requires_grad_(True)
+        return model
+    raise InputError(f"--init {path}: a {kind!r} checkpoint; expected a P-VQ-VAE or SVHO checkpoint")
+
+
 def train_ae(dataset, part: str, out, preset: str = "cpu", steps: int = 2000, batch: int = 8,
              lr: float = 1e-3, seed: int = 0, split: str | None = "train", resume: bool = False,
              ckpt_every: int = 200, log_every: int = 20, device: str = "auto", overrides: dict | None = None,
-             quiet: bool = False) -> dict:
+             quiet: bool = False, init: str | None = None) -> dict:
+    """``init``: start from the weights of a P-VQ-VAE checkpoint, or of the ``part`` autoencoder inside
+    an SVHO checkpoint (fine-tuning; the config comes from it, ``preset``/``overrides`` are ignored)."""
     import torch
 
     from hoi_core.models.configs import pvqvae_config
@@ -40,6 +63,10 @@ def train_ae(dataset, part: str, out, preset: str = "cpu", steps: int = 2000, ba
         meta, tensors = load_checkpoint(run / common.MODEL, kind="pvqvae")
         model = PVQVAE.from_tensors(meta["config"], tensors, where=str(run / common.MODEL)).train()
         part = meta["info"].get("part", part)
+    elif init:
+        if overrides:
+            raise InputError("--init takes the config from its checkpoint; drop --set")
+        model = load_init_ae(init, part).train()
     else:
         model = PVQVAE(pvqvae_config(preset, **(overrides or {}))).train()
     cfg = model.cfg
@@ -60,7 +87,8 @@ def train_ae(dataset, part: str, out, preset: str = "cpu", steps: int = 2000, ba
         order, pos = [], 0
     prog = common.Progress(run, steps, step, batch, log_every, quiet)
     info = {"part": part, "dataset": [str(Path(d).resolve()) for d in datasets], "split": split, "n_frames": len(frames),
-            "seed": seed, "lr": lr, "batch": batch, "device": str(dev)}
+            "seed": seed, "lr": lr, "batch": batch, "device": str(dev),
+            **({"init": str(init)} if init else {})}
     t_start = time.perf_counter()
 
     def save(step_now: int):

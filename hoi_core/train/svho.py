@@ -54,7 +54,11 @@ def train_svho(dataset, ae_hand, ae_object, out, preset: str = "cpu", steps: int
                lr: float = 1e-3, seed: int = 0, split: str | None = "train", resume: bool = False,
                ckpt_every: int = 200, log_every: int = 20, device: str = "auto", backbone: str | None = None,
                overrides: dict | None = None, jitter: float = 0.15, crop_jitter: float = 0.0,
-               quiet: bool = False) -> dict:
+               quiet: bool = False, init: str | None = None) -> dict:
+    """``init``: start the backbone, pixel-aligned features and heads from an SVHO checkpoint
+    (fine-tuning; its config is used) with the autoencoders of ``ae_hand``/``ae_object``; the codebooks
+    should descend from the ones it was trained with (e.g. autoencoders fine-tuned with
+    ``hoi train ae --init`` from it), or its logits mean other codes."""
     import torch
 
     from hoi_core.models.configs import svho_config
@@ -79,11 +83,23 @@ def train_svho(dataset, ae_hand, ae_object, out, preset: str = "cpu", steps: int
                 raise InputError(f"--ae-{want} {p}: is an autoencoder of the {got!r} part")
         if aeh.cfg.res != aeo.cfg.res:
             raise InputError(f"--ae-hand is {aeh.cfg.res}³, --ae-object {aeo.cfg.res}³: train both at one resolution")
-        model = SVHO(svho_config(preset, **(overrides or {})), aeh, aeo)
+        info0 = {}
+        if init:
+            if overrides or backbone:
+                raise InputError("--init takes the config and backbone from its checkpoint; drop --set/--backbone")
+            model, _ = SVHO.load(init)
+            for name, ae in (("hand", aeh), ("object", aeo)):
+                old = getattr(model, f"ae_{name}").cfg
+                if (old.res, old.K, old.patch) != (ae.cfg.res, ae.cfg.K, ae.cfg.patch):
+                    raise InputError(f"--init {init}: its {name} autoencoder is res {old.res}, K {old.K}, patch "
+                                     f"{old.patch}; --ae-{name} is res {ae.cfg.res}, K {ae.cfg.K}, patch {ae.cfg.patch}")
+            model = SVHO(model.cfg, aeh, aeo).load_heads_from(model)
+            info0 = {"init": str(init)}
+        else:
+            model = SVHO(svho_config(preset, **(overrides or {})), aeh, aeo)
         if backbone:
             from hoi_core.models.resnet import load_torchvision_file
             load_torchvision_file(model.backbone, backbone)
-        info0 = {}
     cfg = model.cfg
     res = model.ae_hand.cfg.res
     datasets = [dataset] if isinstance(dataset, (str, Path)) else list(dataset)
@@ -112,7 +128,9 @@ def train_svho(dataset, ae_hand, ae_object, out, preset: str = "cpu", steps: int
     prog = common.Progress(run, steps, step, batch, log_every, quiet)
     info = {"dataset": [str(Path(d).resolve()) for d in datasets], "split": split, "n_frames": len(frames),
             "n_views": len(samples), "seed": seed, "lr": lr, "batch": batch, "device": str(dev),
-            "empty_fraction": round(empty_frac, 4), "jitter": jitter, "crop_jitter": crop_jitter, "backbone_init": backbone or info0.get("backbone_init") or "scratch"}
+            "empty_fraction": round(empty_frac, 4), "jitter": jitter, "crop_jitter": crop_jitter,
+            "backbone_init": backbone or info0.get("backbone_init") or "scratch",
+            **({"init": info0["init"]} if "init" in info0 else {})}
     t_start = time.perf_counter()
 
     def save(step_now: int):

@@ -28,6 +28,28 @@ def test_shipped_jobs_are_valid():
     assert set(train.frame_settings("test").categories) == set(train.test_categories)
 
 
+def test_svho_jobs_hold_out_what_they_say():
+    """The shipped model's training jobs and its four held-out sets (docs/svho.md)."""
+    from hoi_core.objects import OBMAN_CATEGORIES, UNSEEN_CATEGORIES
+
+    jobs = {n: load_job(REPO / f"render_jobs/jobs/{n}.toml") for n in (
+        "svho_cpu", "svho_cpu_more", "svho_test_instances_clean", "svho_test_instances_clutter",
+        "svho_test_categories_clean", "svho_test_categories_clutter")}
+    seeds = {j.seed for j in jobs.values()}
+    assert len(seeds) == len(jobs)                       # every set draws its own object instances
+    for n in ("svho_cpu", "svho_cpu_more"):
+        assert set(jobs[n].frame_settings("train").categories) <= set(OBMAN_CATEGORIES)
+    assert all(jobs["svho_cpu_more"].frame_split(i) != "test" for i in range(jobs["svho_cpu_more"].frames))
+    for n, j in jobs.items():
+        if not n.startswith("svho_test_"):
+            continue
+        assert all(j.frame_split(i) == "test" for i in range(j.frames)), n
+        cats = set(j.frame_settings("test").categories)
+        assert cats == set(OBMAN_CATEGORIES if "instances" in n else UNSEEN_CATEGORIES), n
+        assert j.settings.clutter == ((0, 0) if n.endswith("clean") else (3, 3)), n
+        assert j.render == jobs["svho_cpu"].render and j.settings.views == 8
+
+
 def test_defaults_and_frame_derivations(tmp_path):
     j = load_job(_write(tmp_path, MIN))
     assert j.settings.views == 8 and j.settings.rig == "dexycb" and j.render["width"] == 256
