@@ -198,7 +198,7 @@ def icp_scale_translation(src: np.ndarray, dst: np.ndarray, max_iter: int = 100,
         cur = s * src + t
         d1, i1 = dtree.query(cur, k=1)            # src → dst
         d2, i2 = stree.query((dst - t) / s, k=1)  # dst → src, in src's coordinates
-        d2 = abs(s) * d2
+        d2 = s * d2                               # s > 0 (kept so below)
         rms = float(np.sqrt((np.sum(d1 ** 2) + np.sum(d2 ** 2)) / (len(d1) + len(d2))))
         if rms < rms_stop or prev - rms < tol:
             break

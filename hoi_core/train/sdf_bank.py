@@ -31,13 +31,13 @@ Every file is written to a temporary name and moved into place; samples already 
 from __future__ import annotations
 
 import json
-import os
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from hoi_core.errors import InputError
+from hoi_core.models.checkpoint import atomic_write_text
 
 BANK_FORMAT = "hoi-sdf-bank"
 BANK_VERSION = 1
@@ -202,18 +202,12 @@ def make_sample(i: int, seed: int, st: BankSettings, templates: list[Template], 
                      "betas": [float(x) for x in betas], "category": cat, "object_id": obj.id}}
 
 
-def _atomic_text(path: Path, text: str) -> None:
-    tmp = path.with_name(f".tmp-{path.name}-{os.getpid()}")
-    tmp.write_text(text)
-    os.replace(tmp, path)
-
-
 def write_index(root: Path) -> int:
     """Rewrite ``index.jsonl`` from the finished samples (every one in split ``train``)."""
     res = json.loads((root / BANK_JSON).read_text())["res"]
     ids = sorted(d.name for d in (root / "frames").iterdir()
                  if d.is_dir() and not d.name.startswith(".") and (d / f"sdf_{res}.npz").is_file())
-    _atomic_text(root / "index.jsonl", "".join(json.dumps({"id": i, "split": "train"}) + "\n" for i in ids))
+    atomic_write_text(root / "index.jsonl", "".join(json.dumps({"id": i, "split": "train"}) + "\n" for i in ids))
     return len(ids)
 
 
@@ -246,7 +240,7 @@ def build_bank(out, n: int, seed: int = 0, settings: BankSettings | None = None,
                              "choose another folder")
         meta["n"] = max(int(old["n"]), int(n))
     if not bj.is_file() or json.loads(bj.read_text()) != meta:
-        _atomic_text(bj, json.dumps(meta, indent=1) + "\n")
+        atomic_write_text(bj, json.dumps(meta, indent=1) + "\n")
     templates = read_templates(st.templates, st.template_split)
     arrays = builtin_arrays("right")
     grid = hand_grid(st.res)
@@ -262,7 +256,7 @@ def build_bank(out, n: int, seed: int = 0, settings: BankSettings | None = None,
             grids = {part: mesh_to_tsdf(s[part][0], s[part][1], grid, DEFAULT_TRUNC) for part in ("hand", "object")}
             d = root / "frames" / s["info"]["id"]
             d.mkdir(exist_ok=True)
-            _atomic_text(d / "sample.json", json.dumps(s["info"]) + "\n")
+            atomic_write_text(d / "sample.json", json.dumps(s["info"]) + "\n")
             write_sdf_npz(d / f"sdf_{st.res}.npz", grids["hand"], grids["object"], grid, DEFAULT_TRUNC)
             rep["written"] += 1
         except (InputError, RuntimeError, ValueError) as e:

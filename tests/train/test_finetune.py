@@ -21,8 +21,11 @@ def test_ae_init_from_pvqvae_and_from_svho(trained, fake_dataset, tmp_path):
     got = load_file(r["checkpoint"])
     want = load_file(str(trained["ae_hand"]))
     assert got.keys() == want.keys()
-    for k in ("quantizer.codebook",):
-        assert torch.equal(got[k], want[k])
+    from hoi_core.models.pvqvae import PVQVAE
+    params = [n for n, _ in PVQVAE.load(trained["ae_hand"])[0].named_parameters()]
+    assert params
+    for k in params:   # every weight (code-usage counters are buffers and move with any step)
+        assert torch.equal(got[k], want[k]), k
     info = read_header(r["checkpoint"])["info"]
     assert info["init"] == str(trained["ae_hand"]) and info["part"] == "hand"
 
