@@ -1,5 +1,11 @@
-"""Bench: 8-view SVHO reconstruction to meshes at 64³ and 128³ output, near-surface vs dense decode,
-and training throughput (samples/s) of the P-VQ-VAE and SVHO trainers — one table, medians.
+"""Bench: 8-view reconstruction timings — the image-only route stage by stage (``--frame``) beside SVHO;
+SVHO to meshes at 64³ and 128³ output, near-surface vs dense decode; training throughput (samples/s) of
+the P-VQ-VAE and SVHO trainers — medians.
+
+Image-only route (issue 12 goal: 8 views → hand and object meshes in ≤ 2 s on 2 CPU cores): segment,
+keypoints, triangulate, fit, hand depth, hull, resolver, marching cubes, on a real rendered frame given
+with ``--frame DIR/frames/000000`` (the shipped models; only rgb.png + camera.json are read), beside
+the shipped SVHO model's 8-view reconstruction of the same frame (its own protocol: annotated wrist).
 
 Setup (CPU preset models, 2 threads): a P-VQ-VAE is first fitted for ``--fit-steps`` steps on an analytic
 hand-and-object TSDF (a palm box, five finger capsules and a cylinder) so that its decoder produces a real
@@ -96,8 +102,11 @@ def main():
     ap.add_argument("--fit-steps", type=int, default=150)
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--frame", default=None, help="a rendered 8-view frame for the image-only stage table")
     a = ap.parse_args()
     torch.set_num_threads(a.threads)
+    if a.frame:
+        image_only_table(a.frame, a.repeats)
     torch.set_grad_enabled(False)
 
     from hoi_core.infer.reconstruct import decode_part, fuse_indices, predict_views
@@ -180,6 +189,36 @@ def main():
     print("\n| training step (batch 8, CPU preset) | s/step | samples/s |\n|---|---|---|")
     print(f"| P-VQ-VAE 64³, {m.cfg.n_query} queries/sample | {t_ae:.3f} | {8 / t_ae:.1f} |")
     print(f"| SVHO {S}² crops, ResNet-18 width {model.cfg.resnet_width} | {t_sv:.3f} | {8 / t_sv:.1f} |")
+
+
+def image_only_table(frame, repeats):
+    from hoi_core.infer.image_only import Estimator, estimate, load_image_views, predict_2d
+    from hoi_core.infer.reconstruct import reconstruct_frame
+    from hoi_core.models.weights import path as shipped
+
+    est = Estimator.load()
+    views = load_image_views(frame)
+    stage = {}
+    totals = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        p2d = predict_2d(est, views)
+        r = estimate(est, views, p2d)
+        totals.append(time.perf_counter() - t0)
+        for k, v in {**p2d.timings, **r["timings"]}.items():
+            stage.setdefault(k, []).append(v)
+    svho = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        reconstruct_frame(frame, shipped("svho"))
+        svho.append(time.perf_counter() - t0)
+    print(f"# image-only route, 8 views of {frame}, {torch.get_num_threads()} torch threads, medians of {repeats}\n")
+    print("| stage | seconds |\n|---|---|")
+    for k, v in stage.items():
+        print(f"| {k.removesuffix('_s')} | {statistics.median(v):.3f} |")
+    tot = statistics.median(totals)
+    print(f"| **total (ours)** | **{tot:.3f}** (goal ≤ 2 s: {'ok' if tot <= 2 else 'missed'}) |")
+    print(f"| SVHO shipped, 8 views, annotated wrist (baseline) | {statistics.median(svho):.3f} |\n")
 
 
 if __name__ == "__main__":

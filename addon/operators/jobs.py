@@ -353,7 +353,7 @@ def start_reconstruct(context) -> JobRun:
     try:
         os.makedirs(parent, exist_ok=True)
         job = process.BackgroundJob([py, "-m", "hoi_core", "reconstruct", frame, "--views", views,
-                                     "--checkpoint", ckpt, "--out", out])
+                                     "--method", "svho", "--wrist", "gt", "--checkpoint", ckpt, "--out", out])
     except BaseException:
         for t in temp:
             shutil.rmtree(t, ignore_errors=True)

@@ -3,10 +3,11 @@
 1. plan one scene with an object of a category the shipped model never saw in training, and render
    8 views with all ground-truth passes (``hoi render``);
 2. export the frame's ground truth as a Result (``hoi result from-frame``);
-3. reconstruct hand and object with the shipped SVHO model from 1, 2, 4 and 8 views
-   (``hoi reconstruct``);
+3. reconstruct hand and object from 1, 2, 4 and 8 views with the image-only route (``hoi reconstruct``:
+   images and cameras only; shipped segmenter, keypoint net, hand fit, hull and resolver) and, beside it,
+   with the shipped SVHO model under its own protocol (annotated wrist);
 4. evaluate every reconstruction against the ground truth (Chamfer cm², F-score; ``hoi eval meshes``
-   protocols, both ``hand-frame`` and ``gf`` alignment);
+   protocols, both ``hand-frame`` and ``gf`` alignment; hand MPJPE for the image-only route);
 5. write a contact sheet PNG (the views, the ground truth, each reconstruction) and a ``.blend`` with
    every result imported through the add-on.
 """
@@ -14,6 +15,8 @@ from __future__ import annotations
 
 import json
 import os
+
+import numpy as np
 import subprocess
 import sys
 import time
@@ -24,6 +27,7 @@ from hoi_core.errors import HoiError, InputError
 REPO_ROOT = Path(__file__).resolve().parents[2]
 SHIPPED_CHECKPOINT = REPO_ROOT / "hoi_core" / "models" / "weights" / "svho_cpu.safetensors"
 VIEW_COUNTS = (1, 2, 4, 8)
+METHODS = ("image-only", "svho")
 
 DEMO_JOB = """\
 # Written by `hoi demo`: one frame, {views} views, an object category unseen in training;
@@ -70,11 +74,14 @@ def register(sub) -> None:
     p.add_argument("--out", default="out/demo", help="output folder (default out/demo)")
     p.add_argument("--checkpoint", default=None,
                    help=f"SVHO checkpoint (default: the shipped {SHIPPED_CHECKPOINT.relative_to(REPO_ROOT)})")
+    p.add_argument("--segmenter", default=None, help="image-only route: segmenter checkpoint (default: shipped)")
+    p.add_argument("--keypoints", default=None, help="image-only route: keypoint checkpoint (default: shipped)")
+    p.add_argument("--resolver", default=None, help="image-only route: hull resolver checkpoint (default: shipped)")
     p.add_argument("--seed", type=int, default=3, help="scene seed (default 3)")
     p.add_argument("--category", default="mug",
                    help="object category, unseen in training by default (mug)")
-    p.add_argument("--size", type=int, default=192,
-                   help="rendered image size in pixels (default 192, as the shipped model's training set)")
+    p.add_argument("--size", type=int, default=256,
+                   help="rendered image size in pixels (default 256, as the shipped 2D networks' training set)")
     p.add_argument("--no-blend", action="store_true", help="skip the .blend and the preview renders")
     p.set_defaults(func=run)
 
@@ -105,6 +112,12 @@ def run(args) -> int:
     ckpt = Path(args.checkpoint) if args.checkpoint else SHIPPED_CHECKPOINT
     if not ckpt.is_file():
         raise InputError(f"checkpoint {ckpt} not found (train one with `hoi train svho`, see docs/svho.md)")
+    # load every model before minutes of rendering: a bad checkpoint fails now
+    from hoi_core.infer.image_only import DEFAULT_OBJECT_MODE, Estimator
+    from hoi_core.models.svho import SVHO
+    est = Estimator.load(args.segmenter, args.keypoints, args.resolver,
+                         need_resolver=DEFAULT_OBJECT_MODE != "hull")
+    model, meta = SVHO.load(ckpt)
     out = Path(args.out).resolve()
     out.mkdir(parents=True, exist_ok=True)
     n_steps = 5 if args.no_blend else 6
@@ -136,39 +149,53 @@ def run(args) -> int:
     gt_dir = write_result(from_frame(frame), results / "ground_truth", overwrite=True)
     _done(t0, str(gt_dir))
 
-    # 3. reconstruct from 1, 2, 4, 8 views (one model load, per-view predictions reused)
-    t0 = _step(3, n_steps, f"reconstruct from {', '.join(map(str, VIEW_COUNTS))} views with {ckpt.name}")
+    # 3. reconstruct from 1, 2, 4, 8 views: the image-only route, and SVHO beside it
+    t0 = _step(3, n_steps, f"reconstruct from {', '.join(map(str, VIEW_COUNTS))} views: image-only route "
+                           f"(images + cameras only) and SVHO ({ckpt.name}, annotated wrist)")
+    from hoi_core.infer.image_only import reconstruct_image_only
     from hoi_core.infer.reconstruct import reconstruct_frame
-    from hoi_core.models.svho import SVHO
 
-    model, meta = SVHO.load(ckpt)
     rec_dirs = {}
     for n in VIEW_COUNTS:
-        t1 = time.perf_counter()
         views = ",".join(str(i) for i in range(n))
-        try:
-            result, _ = reconstruct_frame(frame, ckpt, views=views, model=model, meta=meta)
-        except HoiError as e:
-            print(f"      {n} view(s): no reconstruction ({e})", flush=True)
-            continue
-        rec_dirs[n] = write_result(result, results / f"svho_{n}views", overwrite=True)
-        print(f"      {n} view(s): {time.perf_counter() - t1:.2f} s -> {rec_dirs[n]}", flush=True)
+        for method in METHODS:
+            t1 = time.perf_counter()
+            try:
+                if method == "image-only":
+                    result, _ = reconstruct_image_only(frame, views=views, est=est)
+                else:
+                    result, _ = reconstruct_frame(frame, ckpt, views=views, model=model, meta=meta)
+            except HoiError as e:
+                print(f"      {method}, {n} view(s): no reconstruction ({e})", flush=True)
+                continue
+            rec_dirs[(method, n)] = write_result(result, results / f"{method.replace('-', '_')}_{n}views",
+                                                 overwrite=True)
+            print(f"      {method}, {n} view(s): {time.perf_counter() - t1:.2f} s -> {rec_dirs[(method, n)]}",
+                  flush=True)
     _done(t0)
 
     # 4. evaluate
     t0 = _step(4, n_steps, "evaluate against the ground truth (hand-frame and gf alignment)")
     from hoi_core.eval.evaluate import evaluate_paths
+    from hoi_core.result import read_result
 
-    metrics = {"frame": str(frame), "category": args.category, "checkpoint": str(ckpt), "rows": []}
+    joints_gt = np.asarray(json.loads((frame / "annotations.json").read_text())["hand"]["joints3d_world"])
+    metrics = {"frame": str(frame), "category": args.category, "checkpoint": str(ckpt),
+               "models": est.paths, "rows": []}
     for n in VIEW_COUNTS:
-        for align in ("hand-frame", "gf"):
-            row = {"views": n, "alignment": align}
-            if n not in rec_dirs:
-                row.update({"hand": {"failed": True}, "object": {"failed": True}})
-            else:
-                ev = evaluate_paths(rec_dirs[n], gt_dir, part="both", align=align, seed=0)
-                row.update({"hand": _metrics_row(ev, "hand"), "object": _metrics_row(ev, "object")})
-            metrics["rows"].append(row)
+        for method in METHODS:
+            for align in ("hand-frame", "gf"):
+                row = {"method": method, "views": n, "alignment": align}
+                d = rec_dirs.get((method, n))
+                if d is None:
+                    row.update({"hand": {"failed": True}, "object": {"failed": True}})
+                else:
+                    ev = evaluate_paths(d, gt_dir, part="both", align=align, seed=0)
+                    row.update({"hand": _metrics_row(ev, "hand"), "object": _metrics_row(ev, "object")})
+                    jw = read_result(d).joints_w
+                    if jw is not None:
+                        row["hand"]["mpjpe_mm"] = float(np.linalg.norm(jw - joints_gt, axis=-1).mean() * 1000)
+                metrics["rows"].append(row)
     _write_json(out / "metrics.json", metrics)
     table = _metrics_table(metrics["rows"])
     (out / "metrics.md").write_text(table + "\n")
@@ -202,12 +229,14 @@ def _fmt(v, digits=3) -> str:
 
 
 def _metrics_table(rows: list[dict]) -> str:
-    lines = ["| views | alignment | hand CD (cm²) | hand F@1mm | hand F@5mm | object CD (cm²) | object F@5mm | object F@10mm |",
-             "|---:|---|---:|---:|---:|---:|---:|---:|"]
+    lines = ["| method | views | alignment | hand MPJPE (mm) | hand CD (cm²) | hand F@1mm | hand F@5mm | object CD (cm²) "
+             "| object F@5mm | object F@10mm |",
+             "|---|---:|---|---:|---:|---:|---:|---:|---:|---:|"]
     for r in rows:
         h, o = r["hand"], r["object"]
         hf, of = h.get("fscore") or {}, o.get("fscore") or {}
-        lines.append(f"| {r['views']} | {r['alignment']} | {_fmt(h.get('chamfer_cm2'))} | {_fmt(hf.get('1mm'))} | "
+        mp = _fmt(h.get("mpjpe_mm"), 1) if "mpjpe_mm" in h else "—"
+        lines.append(f"| {r.get('method', 'svho')} | {r['views']} | {r['alignment']} | {mp} | {_fmt(h.get('chamfer_cm2'))} | {_fmt(hf.get('1mm'))} | "
                      f"{_fmt(hf.get('5mm'))} | {_fmt(o.get('chamfer_cm2'))} | {_fmt(of.get('5mm'))} | "
                      f"{_fmt(of.get('10mm'))} |")
     return "\n".join(lines)
@@ -216,7 +245,8 @@ def _metrics_table(rows: list[dict]) -> str:
 def _blend_and_previews(out: Path, gt_dir: Path, rec_dirs: dict) -> dict:
     """Import all results into one .blend with the add-on (a bpy subprocess) and render a preview of
     each through view 0's camera. Returns {label: png path}."""
-    items = [("ground truth", str(gt_dir))] + [(f"{n} view{'s' if n > 1 else ''}", str(d)) for n, d in rec_dirs.items()]
+    items = [("ground truth", str(gt_dir))] + [(f"{m} {n} view{'s' if n > 1 else ''}", str(d))
+                                               for (m, n), d in rec_dirs.items()]
     spec = out / "previews" / "items.json"
     spec.parent.mkdir(exist_ok=True)
     spec.write_text(json.dumps({"items": items, "blend": str(out / "demo.blend"),
@@ -239,9 +269,13 @@ def _contact_sheet(out: Path, frame: Path, previews: dict) -> Path:
     tile = 192
     views = sorted((frame / "views").iterdir())
     row1 = [(f"view {v.name}", Image.open(v / "rgb.png").convert("RGB")) for v in views]
-    row2 = [(label, Image.open(p).convert("RGB")) for label, p in previews.items()]
-    cols = max(len(row1), len(row2), 1)
-    rows = [row1] + ([row2] if row2 else [])
+    gt = [(label, Image.open(p).convert("RGB")) for label, p in previews.items() if label == "ground truth"]
+    rows = [row1]
+    for method in METHODS:
+        r = gt + [(label, Image.open(p).convert("RGB")) for label, p in previews.items() if label.startswith(method)]
+        if len(r) > len(gt):
+            rows.append(r)
+    cols = max(len(r) for r in rows)
     sheet = Image.new("RGB", (cols * tile, len(rows) * (tile + 18)), (255, 255, 255))
     draw = ImageDraw.Draw(sheet)
     for ri, row in enumerate(rows):

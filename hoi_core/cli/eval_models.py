@@ -22,18 +22,32 @@ def register(sub):
     p.add_argument("--samples", type=int, default=30000, help="surface samples per mesh (protocol: 30000)")
     p.add_argument("--seed", type=int, default=0)
     p.set_defaults(func=cmd_ae)
-    p = g.add_parser("multiview", help="SVHO with 1..8 random views, repeated; mean ± std (SVHO Fig. 5)",
+    p = g.add_parser("multiview", help="1..8 random views, repeated; mean ± std (SVHO Fig. 5): image-only route and SVHO",
                      description="For 1..max-views views chosen at random per sample, repeated --repeats "
-                                 "times: hand CD, F@1mm, F@5mm and object CD, F@5mm, F@10mm.")
+                                 "times: hand CD, F@1mm, F@5mm, MPJPE, MPVPE and object CD, F@5mm, F@10mm, for the "
+                                 "image-only route and SVHO (--method), with the estimated or annotated wrist "
+                                 "(--wrist). `--method svho --wrist gt` alone is SVHO's own protocol with its "
+                                 "fusion comparison (--fusion).")
     p.add_argument("--dataset", required=True)
-    p.add_argument("--checkpoint", required=True, help="SVHO checkpoint")
+    p.add_argument("--method", default="image-only,svho", help="comma-separated: image-only, svho (default both)")
+    p.add_argument("--wrist", default="estimate", help="comma-separated: estimate (from the images), gt (annotated)")
+    p.add_argument("--checkpoint", default=None, help="SVHO checkpoint (default: the shipped svho_cpu)")
+    p.add_argument("--segmenter", default=None, help="segmenter checkpoint (default: shipped)")
+    p.add_argument("--keypoints", default=None, help="keypoint checkpoint (default: shipped)")
+    p.add_argument("--resolver", default=None, help="hull resolver checkpoint (default: shipped)")
+    p.add_argument("--no-ablation", action="store_true", help="image-only: skip the object-stage ablation rows")
+    p.add_argument("--oracle-2d", type=float, default=None, metavar="SIGMA_PX",
+                   help="ablation: replace the 2D networks by the annotations (rendered masks, joints2d + "
+                        "SIGMA_PX Gaussian noise) — the upper bound of the geometric stages")
     p.add_argument("--out", required=True, help="folder for multiview.{md,csv,json,png}")
     p.add_argument("--repeats", type=int, default=6)
     p.add_argument("--max-views", type=int, default=8)
     p.add_argument("--views", default=None, metavar="1,2,4,8",
                    help="evaluate only these view counts (default: 1 … --max-views)")
-    p.add_argument("--fusion", default="mean,confidence,mask", help="comma-separated fusions to compare")
-    p.add_argument("--align", default="gf,hand-frame", help="comma-separated alignments")
+    p.add_argument("--fusion", default="mean,confidence,mask",
+                   help="svho with --wrist gt: comma-separated fusions to compare")
+    p.add_argument("--align", default=None,
+                   help="comma-separated alignments: gf, hand-frame, world (default: all three; svho --wrist gt: gf,hand-frame)")
     p.add_argument("--split", default="test", help="split to evaluate ('all' for every frame)")
     p.add_argument("--max-frames", type=int, default=None)
     p.add_argument("--res", type=int, default=None, help="output grid resolution")
@@ -50,10 +64,26 @@ def cmd_ae(args) -> int:
 
 
 def cmd_multiview(args) -> int:
-    from hoi_core.infer.evaluation import eval_multiview
-    eval_multiview(args.dataset, args.checkpoint, args.out, args.repeats, args.max_views, _list(args.fusion),
-                   _list(args.align), None if args.split == "all" else args.split, args.max_frames, args.res,
-                   args.samples, args.seed, view_counts=_counts(args.views))
+    from hoi_core.errors import InputError
+    methods, wrists = _list(args.method), _list(args.wrist)
+    split = None if args.split == "all" else args.split
+    if args.max_frames is not None and args.max_frames < 1:
+        raise InputError(f"--max-frames {args.max_frames}: must be at least 1")
+    if args.samples < 1000:
+        raise InputError(f"--samples {args.samples}: use at least 1000 (the protocol uses 30000)")
+    if methods == ("svho",) and wrists == ("gt",):
+        from hoi_core.infer.evaluation import eval_multiview
+        from hoi_core.models.weights import path as shipped
+        eval_multiview(args.dataset, args.checkpoint or shipped("svho"), args.out, args.repeats, args.max_views,
+                       _list(args.fusion), _list(args.align or "gf,hand-frame"), split, args.max_frames, args.res,
+                       args.samples, args.seed, view_counts=_counts(args.views))
+        return 0
+    from hoi_core.infer.evaluation_estimate import ALIGNS, eval_multiview_estimate
+    eval_multiview_estimate(args.dataset, args.out, methods, wrists, args.repeats, _counts(args.views), args.max_views,
+                            _list(args.align) if args.align else ALIGNS, split, args.max_frames, args.samples,
+                            args.seed, svho_checkpoint=args.checkpoint, segmenter=args.segmenter,
+                            keypoints=args.keypoints, resolver=args.resolver, ablation=not args.no_ablation,
+                            oracle_2d_px=args.oracle_2d)
     return 0
 
 

@@ -1,34 +1,71 @@
-"""``hoi reconstruct FRAME_DIR --views 0,2,5 --checkpoint CKPT --out RESULT_DIR`` (SVHO, multi-view)."""
+"""``hoi reconstruct FRAME_DIR [--views 0,2,5] [--out RESULT_DIR]``.
+
+Default: the image-only route (docs/estimate.md) — only ``views/<vv>/rgb.png`` and ``camera.json`` are
+read; hand by keypoints, triangulation and model fitting, object by the occlusion-aware hull and the
+learned resolver, with the shipped models. ``--method svho`` (or ``--wrist gt`` alone) runs the SVHO
+model under its own protocol: crops around the frame's *annotated* wrist pose.
+"""
 from __future__ import annotations
+
+from pathlib import Path
 
 
 def register(sub):
-    p = sub.add_parser("reconstruct", help="reconstruct hand and object from some views of a frame (SVHO)",
-                       description="Multi-view SVHO reconstruction of a dataset frame into a Result folder "
-                                   "(hand/object meshes in the hand and world frames, views, timings).")
-    p.add_argument("frame", metavar="FRAME_DIR", help="a frame folder: DIR/frames/000000")
-    p.add_argument("--checkpoint", required=True, help="SVHO checkpoint (.safetensors from `hoi train svho`)")
-    p.add_argument("--out", required=True, help="result folder to write")
+    p = sub.add_parser("reconstruct", help="reconstruct hand and object from the calibrated views of a frame",
+                       description="Reconstruct hand and object into a Result folder (hand/object meshes in the "
+                                   "hand and world frames, fitted hand parameters, views, timings). Default: from "
+                                   "images and cameras alone (views/<vv>/rgb.png + camera.json).")
+    p.add_argument("frame", metavar="FRAME_DIR", help="a frame folder holding views/<vv>/rgb.png and camera.json")
+    p.add_argument("--out", default=None, help="result folder to write (default ./result-<FRAME_DIR name>)")
     p.add_argument("--views", default=None, help="comma-separated views, e.g. 0,2,5 (default: all)")
-    p.add_argument("--fusion", default="mean", help="mean (paper Eq. 3), confidence, mask")
-    p.add_argument("--res", type=int, default=None, help="output grid resolution (default: the autoencoder's)")
-    p.add_argument("--decode", default="near", help="near (coarse-to-fine near the surface) or dense")
-    p.add_argument("--per-view", action="store_true", help="also store each view's own reconstruction")
+    p.add_argument("--method", default=None, choices=["image-only", "svho"],
+                   help="image-only (default) or svho (the SVHO code classifier)")
+    p.add_argument("--wrist", default="estimate", choices=["estimate", "gt"],
+                   help="estimate (default: from the images) or gt (the frame's annotated wTh: SVHO's protocol; "
+                        "implies --method svho unless --method is given)")
+    p.add_argument("--object", default=None, dest="object_mode",
+                   help="image-only object stage: hull, resolver (default) or resolver+svho")
+    p.add_argument("--segmenter", default=None, help="segmenter checkpoint (default: shipped)")
+    p.add_argument("--keypoints", default=None, help="keypoint checkpoint (default: shipped)")
+    p.add_argument("--resolver", default=None, help="hull resolver checkpoint (default: shipped)")
+    p.add_argument("--checkpoint", default=None, help="SVHO checkpoint (default: the shipped svho_cpu)")
+    p.add_argument("--side", default=None, choices=["right", "left"], help="hand side (default: scene.json, else right)")
+    p.add_argument("--fusion", default="mean", help="svho: mean (paper Eq. 3), confidence, mask")
+    p.add_argument("--res", type=int, default=None, help="svho: output grid resolution (default: the autoencoder's)")
+    p.add_argument("--decode", default="near", help="svho: near (coarse-to-fine near the surface) or dense")
+    p.add_argument("--per-view", action="store_true", help="svho: also store each view's own reconstruction")
     p.add_argument("--overwrite", action="store_true", help="replace a non-empty --out")
     p.set_defaults(func=cmd_reconstruct)
 
 
 def cmd_reconstruct(args) -> int:
-    from hoi_core.infer.reconstruct import reconstruct_frame
+    from hoi_core.errors import InputError
     from hoi_core.result import write_result
 
-    result, _ = reconstruct_frame(args.frame, args.checkpoint, views=args.views, fusion=args.fusion,
-                                  res=args.res, decode=args.decode, per_view=args.per_view)
-    out = write_result(result, args.out, overwrite=args.overwrite)
+    method = args.method or ("svho" if args.wrist == "gt" else "image-only")
+    out = args.out or f"result-{Path(args.frame).resolve().name}"
+    if method == "svho":
+        from hoi_core.infer.reconstruct import reconstruct_frame
+        from hoi_core.models.weights import path as shipped
+        if args.wrist != "gt":
+            raise InputError("--method svho needs the annotated wrist (--wrist gt); SVHO with an estimated wrist "
+                             "is evaluated by `hoi eval multiview --method svho --wrist estimate`")
+        if args.object_mode:
+            raise InputError("--object applies to --method image-only only")
+        result, _ = reconstruct_frame(args.frame, args.checkpoint or shipped("svho"), views=args.views,
+                                      fusion=args.fusion, res=args.res, decode=args.decode, per_view=args.per_view)
+    else:
+        from hoi_core.infer.image_only import DEFAULT_OBJECT_MODE, reconstruct_image_only
+        if args.per_view or args.res is not None or args.decode != "near" or args.fusion != "mean":
+            raise InputError("--per-view, --res, --decode and --fusion apply to --method svho only")
+        result, _ = reconstruct_image_only(args.frame, views=args.views, object_mode=args.object_mode or DEFAULT_OBJECT_MODE,
+                                           wrist=args.wrist, side=args.side, segmenter=args.segmenter,
+                                           keypoints=args.keypoints, resolver=args.resolver, svho=args.checkpoint)
+    out = write_result(result, out, overwrite=args.overwrite)
     parts = []
     for p in ("hand", "object"):
         m = getattr(result, p)
         parts.append(f"{p} {len(m.faces)} faces" if m is not None else f"{p} none ({result.source.get(p + '_missing')})")
-    print(f"{out}: {', '.join(parts)}; views {result.source['views_used']}; "
+    print(f"{out}: {method}, {', '.join(parts)}; views {result.source['views_used']}; "
           f"{result.timings['total_s']:.2f} s")
     return 0

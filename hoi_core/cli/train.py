@@ -24,12 +24,20 @@ def _common(p: argparse.ArgumentParser, steps: int):
     p.add_argument("--dataset", required=True, action="append",
                    help="rendered dataset folder (with frames/*/sdf_<res>.npz); repeat to train on several "
                         "(for `train ae` also an `hoi dataset sdf-bank` folder)")
+    _common_no_dataset(p, steps)
+    p.add_argument("--init", metavar="CKPT",
+                   help="fine-tune: start from this checkpoint's weights (train ae: a P-VQ-VAE or an SVHO "
+                        "checkpoint, whose autoencoder of --part is used; train svho: an SVHO checkpoint)")
+
+
+def _common_no_dataset(p: argparse.ArgumentParser, steps: int, batch: int = 8, lr: float = 1e-3):
+    """The options every trainer shares (run folder, preset, schedule, resume, device, threads)."""
     p.add_argument("--out", required=True, help="run folder: model.safetensors, train_state.safetensors, log.jsonl")
     p.add_argument("--config", default="cpu", help="preset: cpu (default, sized for 2 CPU cores), paper, tiny")
     p.add_argument("--set", action="append", metavar="KEY=VALUE", help="override one config field (repeatable)")
     p.add_argument("--steps", type=int, default=steps, help=f"total optimisation steps (default {steps})")
-    p.add_argument("--batch", type=int, default=8)
-    p.add_argument("--lr", type=float, default=1e-3)
+    p.add_argument("--batch", type=int, default=batch)
+    p.add_argument("--lr", type=float, default=lr)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--split", default="train", help="dataset split to train on ('all' for every frame)")
     p.add_argument("--resume", action="store_true", help="continue the run in --out")
@@ -38,9 +46,25 @@ def _common(p: argparse.ArgumentParser, steps: int):
     p.add_argument("--device", default="auto", help="auto (cuda if available), cpu, cuda")
     p.add_argument("--threads", type=int, default=0, help="torch CPU threads (0 = torch's default)")
     p.add_argument("--quiet", action="store_true")
-    p.add_argument("--init", metavar="CKPT",
-                   help="fine-tune: start from this checkpoint's weights (train ae: a P-VQ-VAE or an SVHO "
-                        "checkpoint, whose autoencoder of --part is used; train svho: an SVHO checkpoint)")
+
+
+def check_common(args) -> None:
+    """Clear errors for out-of-range shared options (before any data is read)."""
+    import math
+    if args.steps < 1:
+        raise InputError(f"--steps {args.steps}: must be at least 1")
+    if args.batch < 1:
+        raise InputError(f"--batch {args.batch}: must be at least 1")
+    if not (math.isfinite(args.lr) and args.lr > 0):
+        raise InputError(f"--lr {args.lr}: must be a positive finite number")
+    if args.seed < 0:
+        raise InputError(f"--seed {args.seed}: must be >= 0")
+    if args.ckpt_every < 1 or args.log_every < 1:
+        raise InputError("--ckpt-every and --log-every must be at least 1")
+    if args.threads < 0:
+        raise InputError(f"--threads {args.threads}: must be >= 0")
+    if args.device not in ("auto", "cpu") and not args.device.startswith("cuda"):
+        raise InputError(f"--device {args.device!r}: choose auto, cpu or cuda[:N]")
 
 
 def register(sub):

@@ -86,6 +86,73 @@ class SVHOConfig:
         return self
 
 
+@dataclass
+class SegmenterConfig:
+    image_size: int = 256            # the whole image is resized to image_size² (no crop, no annotation)
+    width: int = 16                  # ResNet-18 base width (stages 1-3 used)
+    dec_channels: int = 32           # FPN decoder channels
+    fine_channels: int = 16          # stride-2 image branch for sharp edges
+
+    def validate(self) -> "SegmenterConfig":
+        if self.image_size % 16 or self.image_size < 32:
+            raise InputError(f"segmenter config: image_size {self.image_size} must be a multiple of 16, >= 32")
+        if min(self.width, self.dec_channels, self.fine_channels) < 4:
+            raise InputError("segmenter config: channel counts must be >= 4")
+        return self
+
+
+@dataclass
+class KeypointConfig:
+    crop_size: int = 128             # square hand crop (located from the segmenter's hand mask)
+    width: int = 16                  # ResNet-18 base width (stages 1-3 used)
+    dec_channels: int = 32
+    n_joints: int = 21               # manopth keypoint order
+    box_scale: float = 1.6           # crop side = box_scale × the hand-mask box's longer side
+    min_box_px: float = 24.0         # smallest crop side in image pixels
+    heatmap_sigma: float = 1.0       # target Gaussian σ in heatmap cells (stride 4)
+
+    def validate(self) -> "KeypointConfig":
+        if self.crop_size % 16 or self.crop_size < 32:
+            raise InputError(f"keypoint config: crop_size {self.crop_size} must be a multiple of 16, >= 32")
+        if self.n_joints != 21:
+            raise InputError("keypoint config: n_joints must be 21 (manopth order)")
+        if not self.box_scale > 1.0:
+            raise InputError("keypoint config: box_scale must be > 1")
+        return self
+
+
+SEGMENTER_PRESETS = {
+    "cpu": SegmenterConfig(),
+    "paper": SegmenterConfig(image_size=512, width=64, dec_channels=128, fine_channels=32),
+    "tiny": SegmenterConfig(image_size=64, width=8, dec_channels=16, fine_channels=8),
+}
+KEYPOINT_PRESETS = {
+    "cpu": KeypointConfig(),
+    "paper": KeypointConfig(crop_size=256, width=64, dec_channels=128),
+    "tiny": KeypointConfig(crop_size=64, width=8, dec_channels=16),
+}
+
+
+def _preset(presets, cls, what, preset_or_dict, overrides):
+    if isinstance(preset_or_dict, str):
+        if preset_or_dict not in presets:
+            raise InputError(f"unknown {what} preset {preset_or_dict!r} (choose {sorted(presets)})")
+        cfg = dataclasses.replace(presets[preset_or_dict])
+    else:
+        cfg = cls(**_to_tuple(dict(preset_or_dict), cls))
+    if overrides:
+        cfg = dataclasses.replace(cfg, **_to_tuple(overrides, cls))
+    return cfg.validate()
+
+
+def segmenter_config(preset_or_dict="cpu", **overrides) -> SegmenterConfig:
+    return _preset(SEGMENTER_PRESETS, SegmenterConfig, "segmenter", preset_or_dict, overrides)
+
+
+def keypoint_config(preset_or_dict="cpu", **overrides) -> KeypointConfig:
+    return _preset(KEYPOINT_PRESETS, KeypointConfig, "keypoint", preset_or_dict, overrides)
+
+
 PVQVAE_PRESETS = {
     "cpu": PVQVAEConfig(),
     "paper": PVQVAEConfig(res=128, patch=16, K=512, V=128, enc_channels=(32, 64, 128, 128),

@@ -86,7 +86,7 @@ for part in ("hand", "object"):
     ck[part] = r["checkpoint"]
 r = train_svho(ds, ck["hand"], ck["object"], root / "svho", preset="tiny", steps=100, batch=4, lr=3e-3, seed=2,
                split="all", ckpt_every=15, log_every=15, device="cpu", quiet=True)
-rc = main(["reconstruct", str(ds / "frames" / "000000"), "--views", "0,1", "--checkpoint", r["checkpoint"],
+rc = main(["reconstruct", str(ds / "frames" / "000000"), "--views", "0,1", "--wrist", "gt", "--checkpoint", r["checkpoint"],
            "--out", str(root / "reference")])
 print(json.dumps({"dataset": str(ds), "checkpoint": r["checkpoint"], "reference": str(root / "reference"), "rc": rc}))
 """

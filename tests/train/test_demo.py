@@ -16,7 +16,7 @@ from hoi_core.result import read_result
 @pytest.mark.slow
 def test_demo_end_to_end(trained, tmp_path):
     out = tmp_path / "demo"
-    rc = main(["demo", "--out", str(out), "--checkpoint", str(trained["svho"]), "--size", "64", "--seed", "5"])
+    rc = main(["demo", "--out", str(out), "--checkpoint", str(trained["svho"]), "--size", "128", "--seed", "5"])
     assert rc == 0
     frame = out / "dataset" / "frames" / "000000"
     scene = json.loads((frame / "scene.json").read_text())
@@ -27,10 +27,12 @@ def test_demo_end_to_end(trained, tmp_path):
 
     metrics = json.loads((out / "metrics.json").read_text())
     rows = metrics["rows"]
-    assert [(r["views"], r["alignment"]) for r in rows] == [
-        (n, a) for n in (1, 2, 4, 8) for a in ("hand-frame", "gf")]
+    assert [(r["method"], r["views"], r["alignment"]) for r in rows] == [
+        (m, n, a) for n in (1, 2, 4, 8) for m in ("image-only", "svho") for a in ("hand-frame", "gf")]
+    # the image-only route finds the hand and fits it in at least the multi-view rows
+    assert all("mpjpe_mm" in r["hand"] for r in rows if r["method"] == "image-only" and r["views"] > 1)
     for r in rows:
-        rec_dir = out / "results" / f"svho_{r['views']}views"
+        rec_dir = out / "results" / f"{r['method'].replace('-', '_')}_{r['views']}views"
         for part in ("hand", "object"):
             m = r[part]
             if m["failed"]:  # a failure is reported as such, never a number
@@ -45,7 +47,7 @@ def test_demo_end_to_end(trained, tmp_path):
     sheet = Image.open(out / "contact_sheet.png")
     previews = json.loads((out / "previews" / "previews.json").read_text())
     assert "ground truth" in previews
-    assert sheet.size == (192 * 8, 2 * (192 + 18))
+    assert sheet.size == (192 * 8, 3 * (192 + 18))  # views; GT + image-only; GT + SVHO
     blend = (out / "demo.blend").read_bytes()
     if blend[:4] == b"\x28\xb5\x2f\xfd":  # Blender 5 saves zstd-compressed .blend files
         import zstandard

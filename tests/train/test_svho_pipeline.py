@@ -75,7 +75,7 @@ def test_reconstruct_writes_result(hoi, fake_dataset, trained, tmp_path, capsys)
     from hoi_core.result import read_result
     frame = fake_dataset / "frames" / "000003"
     out = tmp_path / "res"
-    rc = hoi("reconstruct", frame, "--views", "0,2,3", "--checkpoint", trained["svho"], "--out", out,
+    rc = hoi("reconstruct", frame, "--wrist", "gt", "--views", "0,2,3", "--checkpoint", trained["svho"], "--out", out,
              "--fusion", "mask", "--res", 64)
     assert rc == 0, capsys.readouterr().err
     r = read_result(out)  # validates: world meshes equal wTh applied to the hand-frame ones
@@ -101,20 +101,20 @@ def test_reconstruct_errors(hoi, fake_dataset, trained, tmp_path, capsys):
         assert hoi(*argv) == 2
         return capsys.readouterr().err
 
-    assert "unknown view '7'" in err("reconstruct", frame, "--views", "0,7", "--checkpoint", ck, "--out", tmp_path / "o1")
+    assert "unknown view '7'" in err("reconstruct", frame, "--wrist", "gt", "--views", "0,7", "--checkpoint", ck, "--out", tmp_path / "o1")
     assert "is a 'pvqvae' checkpoint, expected 'svho'" in err(
-        "reconstruct", frame, "--checkpoint", trained["ae_hand"], "--out", tmp_path / "o2")
-    assert "--fusion 'max'" in err("reconstruct", frame, "--fusion", "max", "--checkpoint", ck, "--out", tmp_path / "o3")
+        "reconstruct", frame, "--wrist", "gt", "--checkpoint", trained["ae_hand"], "--out", tmp_path / "o2")
+    assert "--fusion 'max'" in err("reconstruct", frame, "--wrist", "gt", "--fusion", "max", "--checkpoint", ck, "--out", tmp_path / "o3")
     (frame / "views" / "01" / "rgb.png").write_bytes(b"\x89PNG broken")
-    e = err("reconstruct", frame, "--views", "1", "--checkpoint", ck, "--out", tmp_path / "o4")
+    e = err("reconstruct", frame, "--wrist", "gt", "--views", "1", "--checkpoint", ck, "--out", tmp_path / "o4")
     assert "01/rgb.png" in e and "corrupt" in e
     from PIL import Image
     Image.new("RGB", (50, 40)).save(frame / "views" / "02" / "rgb.png")
-    e = err("reconstruct", frame, "--views", "2", "--checkpoint", ck, "--out", tmp_path / "o5")
+    e = err("reconstruct", frame, "--wrist", "gt", "--views", "2", "--checkpoint", ck, "--out", tmp_path / "o5")
     assert "50×40" in e and "96×96" in e
     (frame / "views" / "00" / "rgb.png").unlink()
-    assert "rgb.png: missing" in err("reconstruct", frame, "--views", "0", "--checkpoint", ck, "--out", tmp_path / "o6")
-    assert "no such file" in err("reconstruct", frame, "--checkpoint", tmp_path / "nope.safetensors", "--out", tmp_path / "o7")
+    assert "rgb.png: missing" in err("reconstruct", frame, "--wrist", "gt", "--views", "0", "--checkpoint", ck, "--out", tmp_path / "o6")
+    assert "no such file" in err("reconstruct", frame, "--wrist", "gt", "--checkpoint", tmp_path / "nope.safetensors", "--out", tmp_path / "o7")
     for o in ("o1", "o2", "o3", "o4", "o5", "o6", "o7"):
         assert not (tmp_path / o).exists()  # nothing half-written
 
@@ -128,7 +128,7 @@ def test_eval_ae_and_multiview(hoi, fake_dataset, trained, tmp_path, capsys):
                                                     "object_chamfer_cm2", "object_fscore@5mm", "object_fscore@10mm"]
     gt_row = next(r for r in rows if r[0].startswith("GT TSDF"))
     assert float(gt_row[3]) > 0.9  # marching cubes of the GT TSDF is close to the GT mesh at F@5mm
-    assert hoi("eval", "multiview", "--dataset", fake_dataset, "--checkpoint", trained["svho"], "--out", out,
+    assert hoi("eval", "multiview", "--method", "svho", "--wrist", "gt", "--dataset", fake_dataset, "--checkpoint", trained["svho"], "--out", out,
                "--repeats", 2, "--max-views", 2, "--fusion", "mean,mask", "--samples", 1000) == 0
     rows = list(csv.DictReader(open(out / "multiview.csv")))
     assert len(rows) == 2 * 2 * 2  # fusions × alignments × view counts
@@ -137,6 +137,6 @@ def test_eval_ae_and_multiview(hoi, fake_dataset, trained, tmp_path, capsys):
     md = (out / "multiview.md").read_text()
     assert "### alignment `gf`" in md and "±" in md
     capsys.readouterr()
-    assert hoi("eval", "multiview", "--dataset", fake_dataset, "--checkpoint", trained["svho"], "--out", out,
+    assert hoi("eval", "multiview", "--method", "svho", "--wrist", "gt", "--dataset", fake_dataset, "--checkpoint", trained["svho"], "--out", out,
                "--fusion", "vote") == 2
     assert "--fusion 'vote'" in capsys.readouterr().err

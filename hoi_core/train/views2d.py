@@ -1,0 +1,411 @@
+"""Trainers of the two 2D networks of the image-only reconstruction: ``hoi train segmenter`` and
+``hoi train keypoints`` (docs/estimate.md).
+
+Both read rendered datasets (exact targets: ``mask.png`` labels and ``annotations.json`` ``joints2d``),
+hold every view of the chosen split in memory as uint8 tensors (a 160-frame × 8-view set at 256² is
+~0.4 GB; no per-step PNG decoding — the gSDF#6 lesson), and use the common trainer plumbing
+(:mod:`hoi_core.train.common`: resumable state in safetensors, log.jsonl, ``--device``).
+
+Augmentation: colour (brightness, per-channel gain, contrast, noise) for both; the segmenter also gets
+random zoom/shift and horizontal flips (labels do not depend on handedness); the keypoint crops get the
+jitter of the pose-free crop (centre ± 12 % and side × 1.35–1.9 of the hand-mask box), never flips (a
+flipped right hand is a left hand).
+"""
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+
+from hoi_core.data import format as fmt
+from hoi_core.errors import InputError
+from hoi_core.train.common import MODEL, STATE, Progress, load_train_state, prepare_run, resolve_device, \
+    save_train_state
+from hoi_core.train.datasets import _read_json, _read_png, list_frames, view_names
+
+
+class ViewBank:
+    """Every view of the given frames: rgb (N, H, W, 3) uint8, mask (N, H, W) uint8, joints2d (N, 21, 2),
+    in_image (N, 21) bool, hand boxes from the mask (N, 4) = x0, y0, x1, y1 (NaN where no hand)."""
+
+    def __init__(self, frames: list[Path], quiet: bool = True):
+        rgb, mask, j2d, inimg, names = [], [], [], [], []
+        size = None
+        for fr in frames:
+            ann = _read_json(fr / fmt.ANNOTATIONS_JSON, "annotations")
+            av = ann.get("views")
+            if not isinstance(av, list):
+                raise InputError(f"{fr / fmt.ANNOTATIONS_JSON}: no 'views' list")
+            for i, name in enumerate(view_names(fr)):
+                vd = fr / "views" / name
+                im = _read_png(vd / fmt.RGB_PNG, "RGB image", "RGB")
+                m = _read_png(vd / fmt.MASK_PNG, "mask", "L")
+                if size is None:
+                    size = im.shape[:2]
+                if im.shape[:2] != size or m.shape[:2] != size:
+                    raise InputError(f"{vd}: image size {im.shape[:2]} differs from the first view's {size}; "
+                                     "train on datasets rendered at one size")
+                if i >= len(av) or "joints2d" not in av[i]:
+                    raise InputError(f"{fr / fmt.ANNOTATIONS_JSON}: views[{i}] has no joints2d")
+                rgb.append(im)
+                mask.append(m)
+                j2d.append(np.asarray(av[i]["joints2d"], np.float32))
+                inimg.append(np.asarray(av[i].get("joints_in_image", [True] * 21), bool))
+                names.append(f"{fr.name}/{name}")
+        if not rgb:
+            raise InputError("no views to train on")
+        self.rgb = np.stack(rgb)
+        self.mask = np.stack(mask)
+        self.joints2d = np.stack(j2d)
+        self.in_image = np.stack(inimg)
+        self.names = names
+        H, W = size
+        self.size = (H, W)
+        boxes = np.full((len(rgb), 4), np.nan, np.float32)
+        for k, m in enumerate(self.mask):
+            ys, xs = np.nonzero(m == 1)
+            if len(xs) >= 30:
+                boxes[k] = (xs.min(), ys.min(), xs.max() + 1, ys.max() + 1)
+        self.boxes = boxes
+        # visibility: the joint's pixel is labelled hand (not hidden by the object or a distractor)
+        u = np.clip(np.floor(self.joints2d[..., 0]).astype(int), 0, W - 1)
+        v = np.clip(np.floor(self.joints2d[..., 1]).astype(int), 0, H - 1)
+        lab = self.mask[np.arange(len(rgb))[:, None], v, u]
+        self.visible = self.in_image & (lab == 1)
+
+    def __len__(self):
+        return len(self.rgb)
+
+
+def _frames(datasets, split):
+    if isinstance(datasets, (str, Path)):
+        datasets = [datasets]
+    frames = [f for d in datasets for f in list_frames(d, split)]
+    if not frames:
+        raise InputError(f"--dataset {', '.join(map(str, datasets))}: no frames in split {split!r}")
+    return frames
+
+
+def colour_jitter(x, gen, amount: float = 0.25):
+    """x (B, 3, H, W) in [0, 1]: brightness, per-channel gain, contrast and noise."""
+    import torch
+    B = x.shape[0]
+    if amount <= 0:
+        return x
+    r = lambda *s: torch.rand(*s, generator=gen, device=x.device)  # noqa: E731
+    bright = 1 + amount * (2 * r(B, 1, 1, 1) - 1)
+    chan = 1 + 0.4 * amount * (2 * r(B, 3, 1, 1) - 1)
+    mean = x.mean((1, 2, 3), keepdim=True)
+    contrast = 1 + amount * (2 * r(B, 1, 1, 1) - 1)
+    x = (x - mean) * contrast + mean
+    x = x * bright * chan
+    x = x + 0.03 * amount * torch.randn(x.shape, generator=gen, device=x.device)
+    return x.clamp(0, 1)
+
+
+# ---------------------------------------------------------------------------------------------
+# segmenter
+
+def _seg_batch(bank: ViewBank, idx, S: int, gen, augment: bool, device, crop: int = 160):
+    """Augmented training windows ``crop``² at the image's own pixel scale × a random zoom, centred
+    near the hand 70 % of the time; without ``augment`` the whole image resized to S²."""
+    import torch
+    import torch.nn.functional as F
+    x = torch.from_numpy(bank.rgb[idx]).to(device).permute(0, 3, 1, 2).float() / 255.0
+    m = torch.from_numpy(bank.mask[idx].astype(np.int64)).to(device)
+    B = len(idx)
+    H, W = bank.size
+    if augment:
+        r = lambda *s: torch.rand(*s, generator=gen, device=device)  # noqa: E731
+        z = torch.exp((r(B) * 2 - 1) * np.log(1.3)) * (S / max(H, W))   # zoom (S: the inference scale)
+        flip = r(B) < 0.5
+        b = torch.from_numpy(np.nan_to_num(bank.boxes[idx], nan=-1.0)).to(device)
+        hc = torch.stack([(b[:, 0] + b[:, 2]) / W - 1, (b[:, 1] + b[:, 3]) / H - 1], -1)
+        has = (b[:, 0] >= 0) & (r(B) < 0.7)
+        c = torch.where(has[:, None], hc + (r(B, 2) * 2 - 1) * 0.25, (r(B, 2) * 2 - 1) * 0.6)
+        theta = torch.zeros(B, 2, 3, device=device)
+        theta[:, 0, 0] = torch.where(flip, -1.0, 1.0) * (crop / W) / z
+        theta[:, 1, 1] = (crop / H) / z
+        theta[:, :, 2] = c
+        grid = F.affine_grid(theta, (B, 3, crop, crop), align_corners=False)
+        x = F.grid_sample(x, grid, mode="bilinear", padding_mode="zeros", align_corners=False)
+        m = F.grid_sample(m[:, None].float(), grid, mode="nearest", padding_mode="zeros",
+                          align_corners=False)[:, 0].round().long()
+        x = colour_jitter(x, gen)
+    elif x.shape[-2:] != (S, S):
+        x = F.interpolate(x, size=(S, S), mode="bilinear", align_corners=False, antialias=True)
+        m = F.interpolate(m[:, None].float(), size=(S, S), mode="nearest")[:, 0].long()
+    return x, m
+
+
+def seg_loss(logits, target, weights):
+    import torch.nn.functional as F
+    ce = F.cross_entropy(logits, target, weight=weights)
+    p = logits.softmax(1)
+    dice = 0.0
+    for c in (1, 2, 3):
+        t = (target == c).float()
+        inter = (p[:, c] * t).sum((1, 2))
+        den = p[:, c].sum((1, 2)) + t.sum((1, 2))
+        dice = dice + (1 - (2 * inter + 1) / (den + 1)).mean()
+    return ce + 0.5 * dice / 3, float(ce.detach()), float(dice.detach()) / 3
+
+
+def iou_per_class(pred: np.ndarray, target: np.ndarray, n_classes: int = 5) -> tuple[np.ndarray, np.ndarray]:
+    """(intersection, union) counts per class of two label maps (for IoU summed over images)."""
+    inter = np.array([np.sum((pred == c) & (target == c)) for c in range(n_classes)], np.int64)
+    union = np.array([np.sum((pred == c) | (target == c)) for c in range(n_classes)], np.int64)
+    return inter, union
+
+
+def train_segmenter(datasets, out, preset="cpu", steps=3000, batch=8, lr=2e-3, seed=0, split="train",
+                    resume=False, ckpt_every=200, log_every=20, device="auto", overrides=None, quiet=False,
+                    crop=160, stop_after: int | None = None, init=None) -> dict:
+    import torch
+    from hoi_core.models.configs import segmenter_config
+    from hoi_core.models.segmenter import Segmenter
+
+    _check_schedule(steps, batch, lr)
+    run = prepare_run(out, resume)
+    dev = resolve_device(device)
+    t0 = time.perf_counter()
+    bank = ViewBank(_frames(datasets, split))
+    t_load = time.perf_counter() - t0
+    cfg = segmenter_config(preset, **(overrides or {}))
+    torch.manual_seed(seed)
+    model = Segmenter(cfg).to(dev)
+    if init:
+        _load_init(model, Segmenter.load(init)[0], init)
+    opt = torch.optim.AdamW(model.parameters(), lr=lr, weight_decay=1e-4)
+    rng = np.random.default_rng(seed)
+    gen = torch.Generator(device=dev).manual_seed(seed)
+    start = 0
+    if resume:
+        meta = load_train_state(run / STATE, opt, rng, gen, model=model)
+        start = int(meta["step"])
+    freq = np.bincount(bank.mask.reshape(-1), minlength=5).astype(np.float64) + 1
+    weights = torch.tensor((freq.sum() / freq) ** 0.5, dtype=torch.float32)
+    weights = (weights / weights.mean()).clamp(0.2, 5.0).to(dev)
+    sched = _cosine(opt, lr, steps)
+    prog = Progress(run, steps, start, batch, log_every, quiet)
+    info = {"datasets": [str(d) for d in (datasets if isinstance(datasets, (list, tuple)) else [datasets])],
+            "split": split, "views": len(bank), "seed": seed, "preset": preset, "load_s": round(t_load, 1),
+            "train_crop": crop, "init": str(init) if init else None}
+    if crop < 32 or crop % 16:
+        raise InputError(f"--crop {crop}: must be a multiple of 16, at least 32")
+    model.train()
+    for step in range(start + 1, steps + 1):
+        sched(step)
+        idx = rng.integers(0, len(bank), batch)
+        x, m = _seg_batch(bank, idx, cfg.image_size, gen, True, dev, crop)
+        loss, ce, dice = seg_loss(model(x), m, weights)
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        opt.step()
+        prog.update(step, {"loss": float(loss.detach()), "ce": ce, "dice": dice})
+        stop = stop_after is not None and step - start >= stop_after
+        if step % ckpt_every == 0 or step == steps or stop:
+            info["step"] = step
+            model.save(run / MODEL, info)
+            save_train_state(run / STATE, step, opt, rng, gen, {"kind": "segmenter"}, model=model)
+        if stop:
+            return {"checkpoint": str(run / MODEL), "step": step, "info": info}
+    info["train_s"] = round(time.perf_counter() - t0, 1)
+    model.save(run / MODEL, info)
+    return {"checkpoint": str(run / MODEL), "step": steps, "info": info}
+
+
+# ---------------------------------------------------------------------------------------------
+# keypoints
+
+def _kp_batch(bank: ViewBank, idx, cfg, gen, augment: bool, device):
+    """Crops around jittered hand-mask boxes, targets in crop pixels, visibility and in-crop flags."""
+    import torch
+    from hoi_core.models.keypoints import crop_images, to_crop
+    b = bank.boxes[idx].astype(np.float64)
+    cx, cy = 0.5 * (b[:, 0] + b[:, 2]), 0.5 * (b[:, 1] + b[:, 3])
+    side = np.maximum(np.maximum(b[:, 2] - b[:, 0], b[:, 3] - b[:, 1]), 1.0)
+    B = len(idx)
+    if augment:
+        r = torch.rand(B, 3, generator=gen, device="cpu").numpy().astype(np.float64)
+        side = side * (1.35 + 0.55 * r[:, 0])
+        cx = cx + (r[:, 1] * 2 - 1) * 0.12 * side
+        cy = cy + (r[:, 2] * 2 - 1) * 0.12 * side
+    else:
+        side = side * cfg.box_scale
+    side = np.maximum(side, cfg.min_box_px)
+    boxes = np.stack([cx, cy, side], -1)
+    x = torch.from_numpy(bank.rgb[idx]).to(device).permute(0, 3, 1, 2).float() / 255.0
+    S = cfg.crop_size
+    crops = crop_images(x, torch.from_numpy(boxes).float().to(device), S)
+    if augment:
+        crops = colour_jitter(crops, gen)
+    uv = to_crop(bank.joints2d[idx].astype(np.float64), boxes, S)
+    in_crop = (uv >= 0).all(-1) & (uv < S).all(-1) & bank.in_image[idx]
+    vis = bank.visible[idx] & in_crop
+    return crops, torch.from_numpy(uv).float().to(device), torch.from_numpy(in_crop).to(device), \
+        torch.from_numpy(vis).to(device), boxes
+
+
+def kp_loss(out, uv, in_crop, vis, cfg, hm_weight: float = 0.5):
+    import torch
+    import torch.nn.functional as F
+    S = cfg.crop_size
+    w = torch.where(vis, 1.0, 0.3) * in_crop.float()
+    l1 = ((out["uv"] - uv).abs().sum(-1) / S * w).sum() / w.sum().clamp_min(1)
+    hm = out["heatmap"]
+    B, J, h, ww = hm.shape
+    cx = (torch.arange(ww, device=hm.device) + 0.5) * (S / ww)
+    cy = (torch.arange(h, device=hm.device) + 0.5) * (S / h)
+    sig = cfg.heatmap_sigma * S / ww
+    gx = torch.exp(-0.5 * ((cx[None, None] - uv[..., 0:1]) / sig) ** 2)   # (B, J, w)
+    gy = torch.exp(-0.5 * ((cy[None, None] - uv[..., 1:2]) / sig) ** 2)
+    tgt = gy[..., :, None] * gx[..., None, :]
+    tgt = tgt / tgt.sum((-1, -2), keepdim=True).clamp_min(1e-8)
+    ce = -(tgt * hm.clamp_min(1e-8).log()).sum((-1, -2))
+    l_hm = (ce * w).sum() / w.sum().clamp_min(1)
+    l_conf = F.binary_cross_entropy_with_logits(out["conf_logit"], vis.float())
+    return l1 * 10 + hm_weight * l_hm + 0.5 * l_conf, {"l1_px": float(l1.detach()) * S, "hm": float(l_hm.detach()),
+                                                 "conf": float(l_conf.detach())}
+
+
+def train_keypoints(datasets, out, preset="cpu", steps=3000, batch=16, lr=2e-3, seed=0, split="train",
+                    resume=False, ckpt_every=200, log_every=20, device="auto", overrides=None,
+                    quiet=False, stop_after: int | None = None, init=None) -> dict:
+    import torch
+    from hoi_core.models.configs import keypoint_config
+    from hoi_core.models.keypoints import KeypointNet
+
+    _check_schedule(steps, batch, lr)
+    run = prepare_run(out, resume)
+    dev = resolve_device(device)
+    t0 = time.perf_counter()
+    bank = ViewBank(_frames(datasets, split))
+    ok = np.nonzero(np.isfinite(bank.boxes[:, 0]) & (bank.in_image.sum(1) >= 10))[0]
+    if not len(ok):
+        raise InputError("no view shows the hand (≥ 30 hand pixels and ≥ 10 joints in the image)")
+    t_load = time.perf_counter() - t0
+    cfg = keypoint_config(preset, **(overrides or {}))
+    torch.manual_seed(seed)
+    model = KeypointNet(cfg).to(dev)
+    if init:
+        _load_init(model, KeypointNet.load(init)[0], init)
+    opt = torch.optim.AdamW(model.parameters(), lr=lr, weight_decay=1e-4)
+    rng = np.random.default_rng(seed)
+    gen = torch.Generator(device=dev).manual_seed(seed)
+    start = 0
+    if resume:
+        meta = load_train_state(run / STATE, opt, rng, gen, model=model)
+        start = int(meta["step"])
+    sched = _cosine(opt, lr, steps)
+    prog = Progress(run, steps, start, batch, log_every, quiet)
+    info = {"datasets": [str(d) for d in (datasets if isinstance(datasets, (list, tuple)) else [datasets])],
+            "split": split, "views": int(len(ok)), "seed": seed, "preset": preset, "load_s": round(t_load, 1),
+            "init": str(init) if init else None}
+    model.train()
+    for step in range(start + 1, steps + 1):
+        sched(step)
+        idx = ok[rng.integers(0, len(ok), batch)]
+        crops, uv, in_crop, vis, _ = _kp_batch(bank, idx, cfg, gen, True, dev)
+        loss, logs = kp_loss(model(crops), uv, in_crop, vis, cfg)
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        opt.step()
+        prog.update(step, {"loss": float(loss.detach()), **logs})
+        stop = stop_after is not None and step - start >= stop_after
+        if step % ckpt_every == 0 or step == steps or stop:
+            info["step"] = step
+            model.save(run / MODEL, info)
+            save_train_state(run / STATE, step, opt, rng, gen, {"kind": "keypoints"}, model=model)
+        if stop:
+            return {"checkpoint": str(run / MODEL), "step": step, "info": info}
+    info["train_s"] = round(time.perf_counter() - t0, 1)
+    model.save(run / MODEL, info)
+    return {"checkpoint": str(run / MODEL), "step": steps, "info": info}
+
+
+# ---------------------------------------------------------------------------------------------
+# evaluation: hoi eval views2d
+
+def eval_views2d(datasets, segmenter, keypoints, out=None, split="test", max_frames=None, quiet=False) -> dict:
+    """Mask IoU per class (summed over views) and 2D keypoint error (pixels, visible joints) with the
+    pose-free crop (hand box from the predicted mask; no annotation read to predict)."""
+    from hoi_core.models.keypoints import KeypointNet, hand_box
+    from hoi_core.models.segmenter import CLASS_NAMES, Segmenter
+
+    seg, _ = Segmenter.load(segmenter) if isinstance(segmenter, (str, Path)) else (segmenter, None)
+    kp, _ = KeypointNet.load(keypoints) if isinstance(keypoints, (str, Path)) else (keypoints, None)
+    frames = _frames(datasets, split)
+    if max_frames is not None:
+        frames = frames[:max_frames]
+    bank = ViewBank(frames)
+    inter = np.zeros(5, np.int64)
+    union = np.zeros(5, np.int64)
+    errs, errs_all, found, n_hand = [], [], 0, 0
+    probs = seg.predict(list(bank.rgb))
+    for k, p in enumerate(probs):
+        pred = p.argmax(-1)
+        i, u = iou_per_class(pred, bank.mask[k])
+        inter += i
+        union += u
+        if not np.isfinite(bank.boxes[k, 0]):
+            continue
+        n_hand += 1
+        box = hand_box(p[..., 1], kp.cfg.box_scale, kp.cfg.min_box_px)
+        if box is None:
+            continue
+        found += 1
+        uv, conf = kp.predict(bank.rgb[k], box)
+        e = np.linalg.norm(uv - bank.joints2d[k], axis=-1)
+        errs.extend(e[bank.visible[k]].tolist())
+        errs_all.extend(e[bank.in_image[k]].tolist())
+    iou = {CLASS_NAMES[c]: float(inter[c] / union[c]) if union[c] else float("nan") for c in range(5)}
+    e = np.asarray(errs)
+    ea = np.asarray(errs_all)
+    res = {"views": len(bank), "frames": len(frames), "split": split, "iou": iou,
+           "hand_found": f"{found}/{n_hand}",
+           "kp_visible_px": {"median": float(np.median(e)) if len(e) else None,
+                             "mean": float(e.mean()) if len(e) else None,
+                             "pck@5px": float((e < 5).mean()) if len(e) else None, "n": int(len(e))},
+           "kp_all_in_image_px": {"median": float(np.median(ea)) if len(ea) else None,
+                                  "mean": float(ea.mean()) if len(ea) else None, "n": int(len(ea))}}
+    if out is not None:
+        from hoi_core.models.checkpoint import atomic_write_text
+        atomic_write_text(Path(out) / "views2d.json", json.dumps(res, indent=1))
+    if not quiet:
+        print(json.dumps(res, indent=1))
+    return res
+
+
+# ---------------------------------------------------------------------------------------------
+
+def _load_init(model, other, path) -> None:
+    """Fine-tuning: copy ``other``'s weights (a checkpoint of the same kind; the networks are fully
+    convolutional, so the input size of --config/--set may differ, the widths may not)."""
+    try:
+        model.load_state_dict(other.state_dict(), strict=True)
+    except RuntimeError as e:
+        raise InputError(f"--init {path}: its weights do not fit this config ({str(e).splitlines()[0]}); "
+                         "keep the checkpoint's widths") from None
+
+
+def _check_schedule(steps, batch, lr):
+    if not (isinstance(steps, int) and steps >= 1):
+        raise InputError(f"--steps {steps}: must be a positive integer")
+    if not (isinstance(batch, int) and batch >= 1):
+        raise InputError(f"--batch {batch}: must be a positive integer")
+    if not (np.isfinite(lr) and lr > 0):
+        raise InputError(f"--lr {lr}: must be a positive finite number")
+
+
+def _cosine(opt, lr, steps, warmup=100):
+    import math
+
+    def set_lr(step):
+        w = min(1.0, step / max(1, warmup))
+        f = 0.5 * (1 + math.cos(math.pi * min(step, steps) / steps))
+        for g in opt.param_groups:
+            g["lr"] = lr * w * (0.05 + 0.95 * f)
+    return set_lr

@@ -1,0 +1,149 @@
+"""The 2D networks of the image-only route: segmenter, keypoint net, crops, their trainers (tiny presets)."""
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from hoi_core.errors import InputError
+
+
+def test_crop_maps_are_exact_inverses():
+    from hoi_core.models.keypoints import crop_images, from_crop, to_crop
+    H, W = 60, 80
+    img = torch.zeros(1, 1, H, W)
+    img[0, 0, 23, 41] = 1.0                        # pixel (u=41, v=23): centre (41.5, 23.5)
+    box = np.array([[45.0, 25.0, 20.0]])           # cx, cy, side
+    crop = crop_images(img, torch.tensor(box, dtype=torch.float32), 40)   # 2 crop px per image px
+    uv = to_crop(np.array([[[41.5, 23.5]]]), box, 40)
+    ys, xs = np.nonzero(crop[0, 0].numpy() > 0.2)
+    assert abs(xs.mean() + 0.5 - uv[0, 0, 0]) < 0.6 and abs(ys.mean() + 0.5 - uv[0, 0, 1]) < 0.6
+    back = from_crop(uv, box, 40)
+    assert np.allclose(back, [[[41.5, 23.5]]])
+    t = torch.tensor(uv)
+    assert torch.allclose(from_crop(t, torch.tensor(box), 40), torch.tensor([[[41.5, 23.5]]], dtype=t.dtype))
+
+
+def test_hand_box_takes_the_largest_blob_and_its_neighbours():
+    from hoi_core.models.keypoints import hand_box
+    m = np.zeros((100, 100))
+    m[40:60, 30:50] = 1          # the hand
+    m[40:60, 52:56] = 1          # a finger split off by the object's handle (close)
+    m[5:8, 90:93] = 1            # a far false positive
+    cx, cy, side = hand_box(m, box_scale=1.5, min_side=10)
+    assert (cx, cy) == (43.0, 50.0) and side == pytest.approx(26 * 1.5)
+    assert hand_box(np.zeros((50, 50))) is None
+
+
+def test_segmenter_forward_predict_save_load(tmp_path):
+    from hoi_core.models.segmenter import N_CLASSES, Segmenter
+    torch.manual_seed(0)
+    m = Segmenter("tiny").eval()
+    out = m(torch.rand(2, 3, 64, 64))
+    assert out.shape == (2, N_CLASSES, 64, 64)
+    probs = m.predict([np.zeros((48, 80, 3), np.uint8), np.full((64, 64, 3), 200, np.uint8)])
+    assert probs[0].shape == (48, 80, N_CLASSES) and np.allclose(probs[0].sum(-1), 1, atol=1e-5)
+    m.save(tmp_path / "seg.safetensors", {"note": "t"})
+    m2, meta = Segmenter.load(tmp_path / "seg.safetensors")
+    assert meta["kind"] == "segmenter" and meta["info"]["signature"]["classes"][3] == "distractor"
+    x = torch.rand(1, 3, 64, 64)
+    assert torch.allclose(m(x), m2(x))
+    from hoi_core.models.keypoints import KeypointNet
+    with pytest.raises(InputError, match="expected 'keypoints'"):
+        KeypointNet.load(tmp_path / "seg.safetensors")
+    with pytest.raises(InputError, match="image batch"):
+        m(torch.rand(3, 64, 64))
+
+
+def test_keypoint_soft_argmax_and_predict_in_image_pixels():
+    from hoi_core.models.keypoints import KeypointNet
+    torch.manual_seed(0)
+    m = KeypointNet("tiny").eval()
+    S = m.cfg.crop_size
+    out = m(torch.rand(2, 3, S, S))
+    assert out["uv"].shape == (2, 21, 2) and out["conf_logit"].shape == (2, 21)
+    hm = out["heatmap"]
+    assert torch.allclose(hm.sum((-1, -2)), torch.ones(2, 21), atol=1e-5)
+    assert (out["uv"] >= 0).all() and (out["uv"] <= S).all()
+    # a sharply peaked heatmap: soft-argmax lands on that cell's centre
+    with torch.no_grad():
+        m.log_beta.fill_(8.0)
+        m.heat.weight.zero_()
+        m.heat.bias.zero_()
+    o = m(torch.rand(1, 3, S, S))
+    assert torch.allclose(o["uv"], torch.full_like(o["uv"], S / 2), atol=1e-3)  # uniform map → centre
+    uv, conf = m.predict(np.zeros((100, 120, 3), np.uint8), (60.0, 50.0, 40.0))
+    assert uv.shape == (21, 2) and np.allclose(uv, [60.0, 50.0], atol=1e-2) and ((conf > 0) & (conf < 1)).all()
+
+
+def _tiny_dataset(root, n_frames=3, n_views=3, size=64, seed=0):
+    """A dataset in the documented layout with disc-shaped hand/object/distractor masks and joints2d
+    inside the hand disc (trainer mechanics only)."""
+    from PIL import Image
+    rng = np.random.default_rng(seed)
+    (root / "frames").mkdir(parents=True)
+    (root / "dataset.json").write_text(json.dumps({"format": "hoi-dataset", "version": 1}))
+    lines = []
+    yy, xx = np.mgrid[:size, :size] + 0.5
+    for f in range(n_frames):
+        fid = f"{f:06d}"
+        fd = root / "frames" / fid
+        views = []
+        for v in range(n_views):
+            vd = fd / "views" / f"{v:02d}"
+            vd.mkdir(parents=True)
+            c = rng.uniform(20, 44, 2)
+            mask = np.where(yy > 0.7 * size, 4, 0).astype(np.uint8)
+            mask[(xx - c[0] - 12) ** 2 + (yy - c[1]) ** 2 < 36] = 3
+            mask[(xx - c[0]) ** 2 + (yy - c[1]) ** 2 < 100] = 1
+            mask[(xx - c[0] + 6) ** 2 + (yy - c[1] + 6) ** 2 < 16] = 2
+            pal = np.array([[20, 20, 40], [220, 170, 140], [40, 160, 40], [40, 40, 200], [120, 120, 120]])
+            rgb = np.clip(pal[mask] + rng.normal(0, 8, (size, size, 3)), 0, 255).astype(np.uint8)
+            Image.fromarray(rgb).save(vd / "rgb.png")
+            Image.fromarray(mask).save(vd / "mask.png")
+            j = c + rng.uniform(-6, 6, (21, 2))
+            views.append({"name": f"cam{v}", "joints2d": j.tolist(), "joints_in_image": [True] * 21})
+            (vd / "camera.json").write_text(json.dumps({"K": [[60, 0, size / 2], [0, 60, size / 2], [0, 0, 1]],
+                                                        "cTw": np.eye(4).tolist(), "width": size, "height": size}))
+        (fd / "annotations.json").write_text(json.dumps({"views": views}))
+        lines.append(json.dumps({"id": fid, "split": "train"}))
+    (root / "index.jsonl").write_text("\n".join(lines) + "\n")
+    return root
+
+
+def test_trainers_learn_resume_exactly_and_evaluate(tmp_path):
+    from hoi_core.train.views2d import eval_views2d, train_keypoints, train_segmenter
+    torch.set_num_threads(1)
+    ds = _tiny_dataset(tmp_path / "ds")
+    common = dict(preset="tiny", batch=4, lr=3e-3, seed=0, split="train", log_every=5, quiet=True)
+    r = train_segmenter(ds, tmp_path / "seg", steps=40, crop=64, ckpt_every=20, **common)
+    log = [json.loads(x) for x in (tmp_path / "seg" / "log.jsonl").read_text().splitlines()]
+    assert log[-1]["loss"] < log[0]["loss"]
+    # resume: interrupted after 13 steps, resumed to 40 == 40 straight (same weights)
+    train_segmenter(ds, tmp_path / "seg_a", steps=40, crop=64, ckpt_every=20, stop_after=13, **common)
+    train_segmenter(ds, tmp_path / "seg_a", steps=40, crop=64, ckpt_every=20, resume=True,
+                    **{k: v for k, v in common.items()})
+    from safetensors.torch import load_file
+    a, b = load_file(str(tmp_path / "seg" / "model.safetensors")), load_file(str(tmp_path / "seg_a" / "model.safetensors"))
+    assert a.keys() == b.keys() and all(torch.allclose(a[k], b[k], atol=1e-6) for k in a)
+    k = train_keypoints(ds, tmp_path / "kp", steps=40, ckpt_every=40, **common)
+    klog = [json.loads(x) for x in (tmp_path / "kp" / "log.jsonl").read_text().splitlines()]
+    assert klog[-1]["loss"] < klog[0]["loss"]
+    res = eval_views2d(ds, r["checkpoint"], k["checkpoint"], split="train", quiet=True)
+    assert res["views"] == 9 and set(res["iou"]) == {"background", "hand", "object", "distractor", "table"}
+    assert 0.0 <= res["iou"]["table"] <= 1.0
+
+
+def test_trainer_errors(tmp_path):
+    from hoi_core.train.views2d import train_keypoints, train_segmenter
+    ds = _tiny_dataset(tmp_path / "ds", n_frames=1, n_views=1)
+    with pytest.raises(InputError, match="--steps"):
+        train_segmenter(ds, tmp_path / "a", steps=0)
+    with pytest.raises(InputError, match="--lr"):
+        train_keypoints(ds, tmp_path / "b", lr=float("nan"))
+    with pytest.raises(InputError, match="no frames in split 'val'"):
+        train_keypoints(ds, tmp_path / "c", split="val")
+    with pytest.raises(InputError, match="--crop"):
+        train_segmenter(ds, tmp_path / "d", steps=1, crop=50, preset="tiny")
