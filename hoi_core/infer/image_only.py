@@ -241,7 +241,7 @@ def object_from_views(est: Estimator, vs, probs, fit, wTh, object_mode: str, hul
     from hoi_core.geometry.marching import grid_to_mesh
     from hoi_core.hand.frames import inverse
 
-    timings = {}
+    timings, skipped = {}, {}
     t0 = time.perf_counter()
     faces = np.asarray(fit.faces, np.int64)
     rc = Raycaster([(fit.vertices_w, faces, 1)])
@@ -272,11 +272,15 @@ def object_from_views(est: Estimator, vs, probs, fit, wTh, object_mode: str, hul
         timings["resolver_s"] = time.perf_counter() - t3
         if object_mode == "resolver+svho":
             t4 = time.perf_counter()
-            tsdf = svho_prior_fused(est, vs, wTh, tsdf, hull_r)
-            mesh = stages["resolver+svho"] = grid_to_mesh(tsdf, grid)
+            try:
+                tsdf = svho_prior_fused(est, vs, wTh, tsdf, hull_r)
+            except InputError as e:   # SVHO cannot crop around this hand frame (behind a camera)
+                skipped["resolver+svho"] = str(e)
+            else:
+                mesh = stages["resolver+svho"] = grid_to_mesh(tsdf, grid)
             timings["svho_prior_s"] = time.perf_counter() - t4
     return {"object": mesh, "object_tsdf": tsdf, "object_grid": grid, "hull": hull, "stages": stages,
-            "timings": timings}
+            "skipped": skipped, "timings": timings}
 
 
 def svho_prior_fused(est: Estimator, vs, wTh, resolved_tsdf: np.ndarray, hull) -> np.ndarray:
@@ -336,6 +340,8 @@ def reconstruct_image_only(frame, views: str | None = None, est: Estimator | Non
               **{f"model_{k}": v for k, v in est.paths.items()}}
     if not obj.ok:
         source["object_missing"] = obj.reason
+    for stage, why in r.get("skipped", {}).items():
+        source[f"skipped_{stage}"] = why
     result = Result(
         wTh=r["wTh"], hand=Mesh(r["hand"][0].astype(np.float32), r["hand"][1].astype(np.int32)),
         object=Mesh(obj.vertices, obj.faces) if obj.ok else None, id=f"{frame.name}-image-only-{len(vdata)}v",
