@@ -6,28 +6,34 @@ extension vendors this module and imports it without the rest of the toolkit.
 A result is a folder (full reference: docs/result-format.md)::
 
     RESULT_DIR/
-      result.json                 {"format": "hoi-result", "version": 1, ...}
+      result.json                 {"format": "hoi-result", "version": 2, ...}
       meshes/hand_h.npz           hand mesh in the hand frame h        (optional part)
       meshes/hand_w.npz           the same mesh in the world frame     (= wTh @ hand_h)
       meshes/object_h.npz         object mesh in the hand frame        (optional part)
       meshes/object_w.npz         the same mesh in the world frame
+      textures/hand.png           the hand's colour texture (optional; needs ``uv`` in its meshes)
+      textures/object.png         the object's colour texture (optional)
       views/00.png ...            the input image of each view (optional)
       per_view/00/hand_h.npz ...  per-view reconstructions, hand frame (optional)
 
-Mesh files are ``.npz`` with ``vertices`` (N,3) float32 metres, ``faces`` (F,3) int32 and an
-optional ``colors`` (N,3) or (N,4) uint8 (sRGB vertex colours).
+Mesh files are ``.npz`` with ``vertices`` (N,3) float32 metres, ``faces`` (F,3) int32, an
+optional ``colors`` (N,3) or (N,4) uint8 (sRGB vertex colours), and (version 2) optional ``uv``
+(N,2) float32 in [0, 1] (texture coordinates, origin at the image's bottom-left as in OpenGL/Blender;
+vertices are split at UV seams) with ``vmap`` (N,) int32, each vertex's index in the unsplit mesh
+(so a reader can weld the seams again, e.g. to rig the hand).
 
 ``result.json``::
 
-    format "hoi-result", version 1, id str
+    format "hoi-result", version 2 (1 still read), id str
     source   {kind "ground-truth"|"reconstruction"|"synthesis"|str, ...free-form strings/numbers}
     wTh      4x4 rigid (hand frame -> world)
     hand     null | {side "right"|"left", mesh_h, mesh_w (paths relative to the folder),
                      params null | {model "builtin"|"mano", global_orient[3], hand_pose[45],
                                     betas[10], transl[3]},
                      joints_w null | [21][3] (world, manopth keypoint order),
-                     material null | {base_color[3], roughness, metallic}}
-    object   null | {category str|null, id str|null, mesh_h, mesh_w, wTo null | 4x4, material}
+                     material null | {base_color[3], roughness, metallic},
+                     texture null | relative path of a PNG (version 2)}
+    object   null | {category str|null, id str|null, mesh_h, mesh_w, wTo null | 4x4, material, texture}
     views    [{name, width, height, K 3x3, cTw 4x4 (OpenCV), image null | relative path}]
     per_view [{view (a name in views), hand null | path, object null | path}]  (hand frame)
     timings  {name: seconds}, versions {name: str}
@@ -54,7 +60,9 @@ from . import __version__, atomic
 from .errors import InputError
 
 FORMAT = "hoi-result"
-VERSION = 1
+VERSION = 2
+#: versions this reader accepts (version 1 has no ``uv``/``vmap`` arrays and no ``texture`` entries)
+READ_VERSIONS = (1, 2)
 #: tolerance (metres) between a stored world mesh and wTh applied to its hand-frame mesh
 WORLD_TOL = 1e-4
 N_KEYPOINTS = 21
@@ -74,11 +82,15 @@ class ResultError(InputError):
 
 @dataclass
 class Mesh:
-    """A triangle mesh: vertices (N,3) float32 metres, faces (F,3) int32, colors (N,3|4) uint8."""
+    """A triangle mesh: vertices (N,3) float32 metres, faces (F,3) int32, colors (N,3|4) uint8;
+    ``uv`` (N,2) float32 texture coordinates in [0, 1] and ``vmap`` (N,) int32 (index of each
+    vertex in the mesh before it was split at UV seams), both optional."""
 
     vertices: np.ndarray
     faces: np.ndarray
     colors: np.ndarray | None = None
+    uv: np.ndarray | None = None
+    vmap: np.ndarray | None = None
 
     def __post_init__(self):
         self.vertices = np.asarray(self.vertices, dtype=np.float32)
@@ -88,12 +100,30 @@ class Mesh:
             if c.dtype.kind == "f":
                 c = np.clip(np.rint(c * 255.0), 0, 255)
             self.colors = c.astype(np.uint8)
+        if self.uv is not None:
+            self.uv = np.asarray(self.uv, dtype=np.float32)
+        if self.vmap is not None:
+            self.vmap = np.asarray(self.vmap, dtype=np.int32)
 
     def transformed(self, T) -> "Mesh":
-        """This mesh with ``T`` (4x4) applied to its vertices (faces and colours shared)."""
+        """This mesh with ``T`` (4x4) applied to its vertices (faces, colours and UVs shared)."""
         T = np.asarray(T, dtype=np.float64)
         v = self.vertices.astype(np.float64) @ T[:3, :3].T + T[:3, 3]
-        return Mesh(v.astype(np.float32), self.faces, self.colors)
+        return Mesh(v.astype(np.float32), self.faces, self.colors, self.uv, self.vmap)
+
+    def welded(self) -> "Mesh":
+        """The mesh before its split at UV seams (``vmap``): one vertex per original index, no UVs.
+        A mesh without ``vmap`` is returned as it is."""
+        if self.vmap is None:
+            return self
+        n = int(self.vmap.max()) + 1 if len(self.vmap) else 0
+        v = np.zeros((n, 3), np.float32)
+        v[self.vmap] = self.vertices
+        c = None
+        if self.colors is not None:
+            c = np.zeros((n, self.colors.shape[1]), np.uint8)
+            c[self.vmap] = self.colors
+        return Mesh(v, self.vmap[self.faces], c)
 
 
 @dataclass
@@ -142,6 +172,10 @@ class Result:
     joints_w: np.ndarray | None = None
     hand_material: dict | None = None
     object_material: dict | None = None
+    #: colour textures (version 2): a PNG path, or an (H,W,3|4) uint8 sRGB array (row 0 = top,
+    #: i.e. uv v = 1), written as ``textures/<part>.png``; the part's mesh needs ``uv``
+    hand_texture: "Path | np.ndarray | None" = None
+    object_texture: "Path | np.ndarray | None" = None
     object_category: str | None = None
     object_id: str | None = None
     wTo: np.ndarray | None = None
@@ -158,6 +192,10 @@ class Result:
             self.joints_w = np.asarray(self.joints_w, dtype=np.float64)
         if self.wTo is not None:
             self.wTo = np.asarray(self.wTo, dtype=np.float64)
+        for part in ("hand", "object"):
+            t = getattr(self, f"{part}_texture")
+            if t is not None and not isinstance(t, np.ndarray):
+                setattr(self, f"{part}_texture", Path(t))
 
     def mesh_w(self, part: str) -> Mesh | None:
         """The ``"hand"`` or ``"object"`` mesh in the world frame (None when the part is absent)."""
@@ -226,7 +264,37 @@ def _check_mesh(m, where: str) -> Mesh:
         c = m.colors
         if c.ndim != 2 or c.shape[0] != len(v) or c.shape[1] not in (3, 4):
             raise _err(where, f"colors must be (N,3) or (N,4) with N = {len(v)}, got {c.shape}")
+    if m.uv is not None:
+        uv = m.uv
+        if uv.shape != (len(v), 2):
+            raise _err(where, f"uv must be (N,2) with N = {len(v)}, got {uv.shape}")
+        if not np.all(np.isfinite(uv)) or uv.min() < -1e-6 or uv.max() > 1 + 1e-6:
+            raise _err(where, "uv must be finite and within [0, 1]")
+    if m.vmap is not None:
+        if m.vmap.shape != (len(v),):
+            raise _err(where, f"vmap must be (N,) with N = {len(v)}, got {m.vmap.shape}")
+        if m.vmap.min() < 0:
+            raise _err(where, "vmap holds negative indices")
+        welded = np.full(int(m.vmap.max()) + 1, -1, np.int64)
+        welded[m.vmap] = np.arange(len(v))
+        if np.abs(v - v[welded[m.vmap]]).max() > 1e-6:
+            raise _err(where, "vertices sharing a vmap index have different positions")
     return m
+
+
+def _check_texture(t, mesh, where: str):
+    if t is None:
+        return None
+    if mesh is None or mesh.uv is None:
+        raise _err(where, "a texture needs the part's mesh with uv coordinates")
+    if isinstance(t, np.ndarray):
+        if t.dtype != np.uint8 or t.ndim != 3 or t.shape[2] not in (3, 4) or min(t.shape[:2]) < 1:
+            raise _err(where, f"expected an (H,W,3|4) uint8 image, got {t.dtype} {t.shape}")
+        return t
+    t = Path(t)
+    if t.suffix.lower() != ".png":
+        raise _err(where, f"textures are PNG files, got {t.name!r}")
+    return t
 
 
 def _check_params(p, where: str) -> dict:
@@ -293,6 +361,8 @@ def validate(result: Result) -> Result:
         _rigid(result.wTo, "object.wTo")
     result.hand_material = _check_material(result.hand_material, "hand.material")
     result.object_material = _check_material(result.object_material, "object.material")
+    result.hand_texture = _check_texture(result.hand_texture, result.hand, "hand.texture")
+    result.object_texture = _check_texture(result.object_texture, result.object, "object.texture")
     names = set()
     for i, v in enumerate(result.views):
         w = f"views[{i}]"
@@ -336,8 +406,31 @@ def _save_npz(path: Path, m: Mesh) -> None:
     arrays = {"vertices": m.vertices.astype(np.float32), "faces": m.faces.astype(np.int32)}
     if m.colors is not None:
         arrays["colors"] = m.colors.astype(np.uint8)
+    if m.uv is not None:
+        arrays["uv"] = m.uv.astype(np.float32)
+    if m.vmap is not None:
+        arrays["vmap"] = m.vmap.astype(np.int32)
     with open(path, "wb") as fh:
         np.savez_compressed(fh, **arrays)
+
+
+def write_png(path, image: np.ndarray) -> None:
+    """An (H,W,3|4) uint8 array as an 8-bit RGB(A) PNG (standard library only: the extension
+    vendors this module and Blender's Python has no Pillow)."""
+    import struct
+    import zlib
+
+    a = np.ascontiguousarray(image, dtype=np.uint8)
+    h, w, c = a.shape
+    raw = np.concatenate([np.zeros((h, 1), np.uint8), a.reshape(h, w * c)], axis=1).tobytes()
+
+    def chunk(tag: bytes, data: bytes) -> bytes:
+        return struct.pack(">I", len(data)) + tag + data + struct.pack(">I", zlib.crc32(tag + data) & 0xFFFFFFFF)
+
+    png = (b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", struct.pack(">IIBBBBB", w, h, 8, 6 if c == 4 else 2, 0, 0, 0))
+           + chunk(b"IDAT", zlib.compress(raw, 6)) + chunk(b"IEND", b""))
+    with open(path, "wb") as fh:
+        fh.write(png)
 
 
 def load_mesh_npz(path, where: str | None = None) -> Mesh:
@@ -350,7 +443,8 @@ def load_mesh_npz(path, where: str | None = None) -> Mesh:
         with np.load(path, allow_pickle=False) as z:
             if "vertices" not in z or "faces" not in z:
                 raise _err(where, f"{path.name} needs arrays 'vertices' and 'faces' (has {sorted(z.files)})")
-            m = Mesh(z["vertices"], z["faces"], z["colors"] if "colors" in z else None)
+            m = Mesh(z["vertices"], z["faces"], z["colors"] if "colors" in z else None,
+                     z["uv"] if "uv" in z else None, z["vmap"] if "vmap" in z else None)
     except ResultError:
         raise
     except Exception as e:  # zipfile.BadZipFile, ValueError (pickled arrays), OSError
@@ -403,6 +497,10 @@ def write_result(result: Result, out_dir, overwrite: bool = False) -> Path:
     for i, v in enumerate(result.views):
         if v.image is not None and not v.image.is_file():
             raise _err(f"views[{i}].image", f"image file {v.image} does not exist")
+    for part in ("hand", "object"):
+        t = getattr(result, f"{part}_texture")
+        if isinstance(t, Path) and not t.is_file():
+            raise _err(f"{part}.texture", f"texture file {t} does not exist")
     out_dir = Path(out_dir)
     tmp, commit = atomic_dir(out_dir, overwrite)
     try:
@@ -426,7 +524,15 @@ def write_result(result: Result, out_dir, overwrite: bool = False) -> Path:
                 continue
             _save_npz(tmp / "meshes" / f"{part}_h.npz", m)
             _save_npz(tmp / "meshes" / f"{part}_w.npz", result.mesh_w(part))
-            entry = {"mesh_h": f"meshes/{part}_h.npz", "mesh_w": f"meshes/{part}_w.npz"}
+            entry = {"mesh_h": f"meshes/{part}_h.npz", "mesh_w": f"meshes/{part}_w.npz", "texture": None}
+            tex = getattr(result, f"{part}_texture")
+            if tex is not None:
+                (tmp / "textures").mkdir(exist_ok=True)
+                entry["texture"] = f"textures/{part}.png"
+                if isinstance(tex, np.ndarray):
+                    write_png(tmp / entry["texture"], tex)
+                else:
+                    shutil.copyfile(tex, tmp / entry["texture"])
             if part == "hand":
                 entry.update(
                     side=result.side,
@@ -483,7 +589,11 @@ def _resolve(folder: Path, rel, where: str) -> Path:
     p = Path(rel)
     if p.is_absolute() or ".." in p.parts:
         raise _err(where, f"path {rel!r} must stay inside the result folder")
-    return folder / p
+    full = folder / p
+    real, root = os.path.realpath(full), os.path.realpath(folder)
+    if os.path.commonpath([real, root]) != root:   # a symbolic link leading out of the folder
+        raise _err(where, f"path {rel!r} leads outside the result folder (a link to {real})")
+    return full
 
 
 def _get(d: dict, key: str, where: str):
@@ -514,8 +624,9 @@ def _from_doc(doc, folder: Path) -> Result:
         raise ResultError("top level must be a JSON object")
     if doc.get("format") != FORMAT:
         raise _err("format", f"expected {FORMAT!r}, got {doc.get('format')!r}")
-    if doc.get("version") != VERSION:
-        raise _err("version", f"unsupported version {doc.get('version')!r} (this reader knows {VERSION})")
+    version = doc.get("version")
+    if version not in READ_VERSIONS or isinstance(version, bool):
+        raise _err("version", f"unsupported version {version!r} (this reader knows {list(READ_VERSIONS)})")
     wTh = _rigid(_get(doc, "wTh", ""), "wTh")
     kw: dict = {"wTh": wTh, "id": _get(doc, "id", ""), "path": folder}
     for part in ("hand", "object"):
@@ -531,6 +642,18 @@ def _from_doc(doc, folder: Path) -> Result:
         dev = float(np.abs(mh.transformed(wTh).vertices - mw.vertices).max())
         if dev > WORLD_TOL:
             raise _err(f"{part}.mesh_w", f"differs from wTh @ mesh_h by {dev * 1000:.3f} mm")
+        for k in ("uv", "vmap"):
+            a, b = getattr(mh, k), getattr(mw, k)
+            if (a is None) != (b is None) or (a is not None and not np.array_equal(a, b)):
+                raise _err(f"{part}.mesh_w", f"its {k} differs from mesh_h's")
+        if version == 1 and (mh.uv is not None or mh.vmap is not None or d.get("texture") is not None):
+            raise _err(part, "uv, vmap and texture need version 2")
+        tex = d.get("texture")
+        if tex is not None:
+            tex = _resolve(folder, tex, f"{part}.texture")
+            if not tex.is_file():
+                raise _err(f"{part}.texture", f"texture file {tex} does not exist")
+        kw[f"{part}_texture"] = tex
         kw[part] = mh
         if part == "hand":
             kw["side"] = d.get("side", "right")

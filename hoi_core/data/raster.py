@@ -20,33 +20,37 @@ import numpy as np
 _CHUNK = 1 << 21   # pixel tests per pass (bounded temporaries)
 
 
-def coverage(vertices, faces, K, cTw, width: int, height: int, near: float = 1e-4) -> np.ndarray:
-    """(H, W) bool: pixel centres covered by the triangles ``faces`` of world-frame ``vertices``
-    seen by the OpenCV camera ``K``, ``cTw``."""
-    W, H = int(width), int(height)
-    out = np.zeros(H * W, bool)
+def _screen(vertices, K, cTw):
+    """Camera-frame depth and pixel coordinates shifted so pixel centres are integers."""
     v = np.asarray(vertices, np.float64)
-    f = np.asarray(faces, np.int64)
-    if not len(f):
-        return out.reshape(H, W)
     T = np.asarray(cTw, np.float64)
     pc = v @ T[:3, :3].T + T[:3, 3]
     z = pc[:, 2]
     K = np.asarray(K, np.float64)
     with np.errstate(divide="ignore", invalid="ignore"):
-        u = K[0, 0] * pc[:, 0] / z + K[0, 2] - 0.5     # shifted so pixel centres are integers
+        u = K[0, 0] * pc[:, 0] / z + K[0, 2] - 0.5
         w = K[1, 1] * pc[:, 1] / z + K[1, 2] - 0.5
-    f = f[(z[f] > near).all(axis=1)]
-    if not len(f):
-        return out.reshape(H, W)
-    tu, tw = u[f], w[f]                                  # (F, 3)
-    x0 = np.maximum(np.ceil(tu.min(1)), 0).astype(np.int64)
-    x1 = np.minimum(np.floor(tu.max(1)), W - 1).astype(np.int64)
-    y0 = np.maximum(np.ceil(tw.min(1)), 0).astype(np.int64)
-    y1 = np.minimum(np.floor(tw.max(1)), H - 1).astype(np.int64)
+    return u, w, z
+
+
+def fragments(tu, tw, width: int, height: int):
+    """Rasterise 2D triangles: ``tu``, ``tw`` (F, 3) are the corners' column and row coordinates with
+    pixel centres at integers. Yields chunks ``(pixel, tri, bary)`` — flat pixel indices (row-major,
+    ``width`` columns), the covering triangle's index and its barycentric weights (n, 3) — for every
+    pixel centre inside a triangle (edges count as inside, so a centre on a shared edge appears once
+    per triangle). Temporaries stay below ``_CHUNK`` pixel tests."""
+    W, H = int(width), int(height)
+    tu, tw = np.asarray(tu, np.float64), np.asarray(tw, np.float64)
+    if not len(tu):
+        return
+    ok = np.isfinite(tu).all(1) & np.isfinite(tw).all(1)
+    x0 = np.maximum(np.ceil(np.where(ok, tu.min(1), 0)), 0).astype(np.int64)
+    x1 = np.minimum(np.floor(np.where(ok, tu.max(1), -1)), W - 1).astype(np.int64)
+    y0 = np.maximum(np.ceil(np.where(ok, tw.min(1), 0)), 0).astype(np.int64)
+    y1 = np.minimum(np.floor(np.where(ok, tw.max(1), -1)), H - 1).astype(np.int64)
     nx, ny = x1 - x0 + 1, y1 - y0 + 1
-    keep = (nx > 0) & (ny > 0)
-    tu, tw, x0, y0, nx, ny = tu[keep], tw[keep], x0[keep], y0[keep], nx[keep], ny[keep]
+    ids = np.nonzero(ok & (nx > 0) & (ny > 0))[0]
+    tu, tw, x0, y0, nx, ny = tu[ids], tw[ids], x0[ids], y0[ids], nx[ids], ny[ids]
     counts = nx * ny
     ends = np.cumsum(counts)
     start = 0
@@ -54,8 +58,7 @@ def coverage(vertices, faces, K, cTw, width: int, height: int, near: float = 1e-
         base = ends[start - 1] if start else 0
         stop = int(np.searchsorted(ends, base + _CHUNK, side="right"))
         stop = max(stop, start + 1)
-        sl = slice(start, stop)
-        c = counts[sl]
+        c = counts[start:stop]
         tri = np.repeat(np.arange(start, stop), c)
         local = np.arange(int(c.sum())) - np.repeat(np.cumsum(c) - c, c)
         px = x0[tri] + local % nx[tri]
@@ -63,15 +66,57 @@ def coverage(vertices, faces, K, cTw, width: int, height: int, near: float = 1e-
         ax, ay = tu[tri, 0], tw[tri, 0]
         bx, by = tu[tri, 1], tw[tri, 1]
         cx, cy = tu[tri, 2], tw[tri, 2]
-        e0 = (bx - ax) * (py - ay) - (by - ay) * (px - ax)
-        e1 = (cx - bx) * (py - by) - (cy - by) * (px - bx)
-        e2 = (ax - cx) * (py - cy) - (ay - cy) * (px - cx)
-        inside = ((e0 >= 0) & (e1 >= 0) & (e2 >= 0)) | ((e0 <= 0) & (e1 <= 0) & (e2 <= 0))
+        e0 = (bx - ax) * (py - ay) - (by - ay) * (px - ax)   # weight of corner c
+        e1 = (cx - bx) * (py - by) - (cy - by) * (px - bx)   # weight of corner a
+        e2 = (ax - cx) * (py - cy) - (ay - cy) * (px - cx)   # weight of corner b
         area = (bx - ax) * (cy - ay) - (by - ay) * (cx - ax)
+        inside = ((e0 >= 0) & (e1 >= 0) & (e2 >= 0)) | ((e0 <= 0) & (e1 <= 0) & (e2 <= 0))
         inside &= area != 0
-        out[py[inside] * W + px[inside]] = True
+        area = np.where(inside, area, 1.0)
+        bary = np.stack([e1, e2, e0], axis=1)[inside] / area[inside, None]
+        yield py[inside] * W + px[inside], ids[tri[inside]], bary
         start = stop
+
+
+def coverage(vertices, faces, K, cTw, width: int, height: int, near: float = 1e-4) -> np.ndarray:
+    """(H, W) bool: pixel centres covered by the triangles ``faces`` of world-frame ``vertices``
+    seen by the OpenCV camera ``K``, ``cTw``."""
+    W, H = int(width), int(height)
+    out = np.zeros(H * W, bool)
+    f = np.asarray(faces, np.int64)
+    if not len(f):
+        return out.reshape(H, W)
+    u, w, z = _screen(vertices, K, cTw)
+    f = f[(z[f] > near).all(axis=1)]
+    for pix, _, _ in fragments(u[f], w[f], W, H):
+        out[pix] = True
     return out.reshape(H, W)
+
+
+def zbuffer(vertices, faces, K, cTw, width: int, height: int, near: float = 1e-4):
+    """The nearest surface per pixel centre: ``(depth, tri)``, (H, W) float64 camera-frame z in metres
+    (``inf`` where nothing is seen; perspective-correct interpolation) and (H, W) int64 face index
+    (-1 where nothing is seen). Triangles with a corner closer than ``near`` are left out."""
+    W, H = int(width), int(height)
+    depth = np.full(H * W, np.inf)
+    tri_out = np.full(H * W, -1, np.int64)
+    f = np.asarray(faces, np.int64)
+    if len(f):
+        u, w, z = _screen(vertices, K, cTw)
+        keep = np.nonzero((z[f] > near).all(axis=1))[0]
+        fk = f[keep]
+        inv_z = 1.0 / np.where(z > near, z, 1.0)
+        for pix, t, b in fragments(u[fk], w[fk], W, H):
+            zf = 1.0 / np.einsum("ij,ij->i", b, inv_z[fk[t]])
+            order = np.lexsort((zf, pix))
+            pix, zf, t = pix[order], zf[order], t[order]
+            first = np.ones(len(pix), bool)
+            first[1:] = pix[1:] != pix[:-1]
+            pix, zf, t = pix[first], zf[first], t[first]
+            closer = zf < depth[pix]
+            depth[pix[closer]] = zf[closer]
+            tri_out[pix[closer]] = keep[t[closer]]
+    return depth.reshape(H, W), tri_out.reshape(H, W)
 
 
 def bbox(mask: np.ndarray) -> list[int]:

@@ -30,7 +30,7 @@ def test_round_trip(tmp_path):
     assert [pv.view for pv in back.per_view] == ["00", "01"]
     assert back.per_view[0].object is None and back.per_view[1].hand is None
     doc = json.loads((out / "result.json").read_text())
-    assert doc["format"] == "hoi-result" and doc["version"] == 1
+    assert doc["format"] == "hoi-result" and doc["version"] == R.VERSION == 2
     assert doc["versions"]["hoi_toolkit"]
     assert back.object_category == "box"
     # reading result.json directly works too
@@ -67,7 +67,7 @@ def test_failed_write_leaves_nothing(tmp_path):
 
 @pytest.mark.parametrize("mutate, match", [
     (lambda d: d.update(format="other"), "format"),
-    (lambda d: d.update(version=2), "version"),
+    (lambda d: d.update(version=3), "version"),
     (lambda d: d["views"][1].update(K=[[1, 0, 0], [0, 1, 0]]), r"views\[1\]\.K"),
     (lambda d: d["views"][0]["cTw"][0].__setitem__(0, float("nan")), r"views\[0\]\.cTw"),
     (lambda d: d["views"][0].update(width=-3), r"views\[0\]\.width"),
