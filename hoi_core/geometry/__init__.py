@@ -8,4 +8,5 @@ Modules (import the one you need; nothing heavy is imported here):
 - :mod:`hoi_core.geometry.sampling`   — seeded area-weighted surface sampling
 - :mod:`hoi_core.geometry.transforms` — 4×4 ``aTb`` helpers
 - :mod:`hoi_core.geometry.camera`     — OpenCV projection helpers (pure numpy)
+- :mod:`hoi_core.geometry.mesh`       — vertex normals
 """

@@ -40,6 +40,7 @@ import numpy as np
 import torch
 
 from hoi_core.grasp import quality as Q
+from hoi_core.geometry.mesh import vertex_normals as _vertex_normals
 from hoi_core.grasp.sdf_grid import ObjectSDF
 from hoi_core.hand import skeleton
 from hoi_core.hand import limits as hand_limits
@@ -86,14 +87,6 @@ class HandZones:
     labels: np.ndarray  # (V,) part (joint) of each vertex
     zones: dict[str, np.ndarray] = field(default_factory=dict)  # name -> vertex indices
     palm_centre: np.ndarray = None  # (3,) rest-pose palm surface centre (hand frame)
-
-
-def _vertex_normals(v, f):
-    fn = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
-    n = np.zeros_like(v)
-    for k in range(3):
-        np.add.at(n, f[:, k], fn)
-    return n / (np.linalg.norm(n, axis=1, keepdims=True) + 1e-12)
 
 
 def hand_zones(model) -> HandZones:

@@ -171,6 +171,12 @@ def srgb_to_linear(c):
     return np.where(c <= 0.04045, c / 12.92, ((c + 0.055) / 1.055) ** 2.4)
 
 
+def linear_to_srgb(c):
+    """The inverse of :func:`srgb_to_linear` (IEC 61966-2-1), values clipped to [0, 1] first."""
+    c = np.clip(np.asarray(c, np.float64), 0.0, 1.0)
+    return np.where(c <= 0.0031308, c * 12.92, 1.055 * c ** (1 / 2.4) - 0.055)
+
+
 def _c3(c) -> list[float]:
     return [float(x) for x in np.clip(np.asarray(c, np.float64), 0.0, 1.0)]
 

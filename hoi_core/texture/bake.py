@@ -1,0 +1,351 @@
+"""Bake colour textures from calibrated views (numpy only; docs/texture.md).
+
+For every texel of a part's UV atlas (:func:`hoi_core.texture.atlas.unwrap`) the bake finds the
+surface point and smooth normal it stands for, then, in every view:
+
+* **visibility** — the point must face the camera (cos θ ≥ ``cos_min``), project inside the image,
+  and be the nearest surface there: a z-buffer of *all* parts (hand and object together,
+  :func:`hoi_core.data.raster.zbuffer`) must show this part at that pixel, no more than
+  ``tol + 1.5 · (z / f) · tan θ`` in front of the point (the slack grows with the pixel's footprint on
+  a slanted surface). The part's silhouette in the z-buffer is eroded by ``erode`` pixels so a texel
+  at the outline does not take background colour from a slightly misplaced mesh; an optional
+  segmentation mask per view and part narrows it further. A texel hidden by the hand in a view is
+  therefore never coloured by that view.
+* **sample** — bilinear, in linear RGB (the PNGs are sRGB), weight ``cos² θ / z²`` (views that see
+  the surface head-on and from close by count most).
+
+The views' samples are blended robustly: the sample whose luminance is the weighted median is the
+reference, samples further than ``outlier`` (sRGB, any channel) from it are dropped (a view whose
+segmentation or pose is wrong), the rest are averaged in linear RGB. Texels no view saw, and the
+gutters between charts, are filled from their neighbours by push-pull (a mip pyramid of the seen
+texels, averaged down and interpolated back up). A part no view saw at all takes a flat colour.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from hoi_core.data.raster import fragments, zbuffer
+from hoi_core.errors import InputError
+from hoi_core.geometry.mesh import vertex_normals
+from hoi_core.result import Mesh
+from hoi_core.scene.sample import linear_to_srgb, srgb_to_linear
+
+#: the colour a part gets when no view saw any of it (sRGB, a neutral light grey)
+FLAT_SRGB = (0.6, 0.6, 0.6)
+
+
+@dataclass
+class BakeView:
+    """One calibrated view: OpenCV ``K``/``cTw``, the image as (H, W, 3) sRGB floats in [0, 1] or
+    uint8, and optional per-part segmentation masks ((H, W) bool, True = this part)."""
+
+    K: np.ndarray
+    cTw: np.ndarray
+    image: np.ndarray
+    masks: dict = field(default_factory=dict)
+
+    def __post_init__(self):
+        self.K = np.asarray(self.K, np.float64)
+        self.cTw = np.asarray(self.cTw, np.float64)
+        im = np.asarray(self.image)
+        if im.ndim != 3 or im.shape[2] < 3:
+            raise InputError(f"a bake view's image must be (H, W, 3|4), got {im.shape}")
+        im = im[..., :3]
+        self.image = (im.astype(np.float32) / 255.0) if im.dtype == np.uint8 else np.clip(im, 0, 1).astype(np.float32)
+        for k, m in self.masks.items():
+            m = np.asarray(m, bool)
+            if m.shape != self.image.shape[:2]:
+                raise InputError(f"mask {k!r} is {m.shape}, the image {self.image.shape[:2]}")
+            self.masks[k] = m
+
+
+@dataclass
+class BakeStats:
+    """Per part: texels covered by the atlas, those some view coloured, and samples per view."""
+
+    texels: int = 0
+    seen: int = 0
+    per_view: list = field(default_factory=list)
+    rejected: int = 0   # samples the robust blend dropped
+
+    @property
+    def seen_fraction(self) -> float:
+        return self.seen / self.texels if self.texels else 0.0
+
+
+def texels(mesh: Mesh, size: int):
+    """The atlas texels the mesh's triangles cover: flat texel index (row-major, row 0 = v = 1),
+    face index and barycentric weights. A texel centre on a shared edge is kept once."""
+    if mesh.uv is None:
+        raise InputError("baking needs a mesh with uv coordinates (unwrap it first)")
+    S = int(size)
+    uv = mesh.uv.astype(np.float64)
+    f = mesh.faces.astype(np.int64)
+    tu = uv[f, 0] * S - 0.5
+    tw = (1.0 - uv[f, 1]) * S - 0.5
+    pix, tri, bary = [], [], []
+    for p, t, b in fragments(tu, tw, S, S):
+        pix.append(p)
+        tri.append(t)
+        bary.append(b)
+    if not pix:
+        return np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros((0, 3))
+    pix, tri, bary = np.concatenate(pix), np.concatenate(tri), np.concatenate(bary)
+    pix, first = np.unique(pix, return_index=True)
+    return pix, tri[first], bary[first]
+
+
+def _bilinear(image: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """Sample (H, W, C) at continuous pixel coordinates with pixel centres at integers (clamped)."""
+    H, W = image.shape[:2]
+    x = np.clip(x, 0, W - 1)
+    y = np.clip(y, 0, H - 1)
+    x0 = np.minimum(np.floor(x).astype(np.int64), W - 2 if W > 1 else 0)
+    y0 = np.minimum(np.floor(y).astype(np.int64), H - 2 if H > 1 else 0)
+    x1, y1 = np.minimum(x0 + 1, W - 1), np.minimum(y0 + 1, H - 1)
+    ax = (x - x0).astype(np.float32)[:, None]
+    ay = (y - y0).astype(np.float32)[:, None]
+    top = image[y0, x0] * (1 - ax) + image[y0, x1] * ax
+    bot = image[y1, x0] * (1 - ax) + image[y1, x1] * ax
+    return top * (1 - ay) + bot * ay
+
+
+def _erode(mask: np.ndarray, r: int) -> np.ndarray:
+    """Erode by ``r`` pixels with a 3x3 square (a bilinear sample's 2x2 footprint stays inside)."""
+    m = mask.copy()
+    for _ in range(int(r)):
+        e = m.copy()
+        e[1:] &= m[:-1]
+        e[:-1] &= m[1:]
+        m = e.copy()
+        e[:, 1:] &= m[:, :-1]
+        e[:, :-1] &= m[:, 1:]
+        m = e
+    return m
+
+
+def push_pull(color: np.ndarray, known: np.ndarray) -> np.ndarray:
+    """Fill the texels where ``known`` is False from their neighbours: average the known ones down a
+    pyramid (2x2 blocks, weighted by how many are known), then fill each level's holes from the
+    coarser level, bilinearly upsampled. (H, W, C) float in, same out; known texels keep their value."""
+    H, W, C = color.shape
+    if known.all():
+        return color
+    if not known.any():
+        raise InputError("push-pull needs at least one known texel")
+    levels = [(color * known[..., None], known.astype(np.float32))]
+    while max(levels[-1][1].shape) > 1:
+        c, w = levels[-1]
+        h, wd = c.shape[:2]
+        ph, pw = h % 2, wd % 2
+        if ph or pw:
+            c = np.pad(c, ((0, ph), (0, pw), (0, 0)))
+            w = np.pad(w, ((0, ph), (0, pw)))
+        c2 = c.reshape(c.shape[0] // 2, 2, c.shape[1] // 2, 2, C).sum((1, 3))
+        w2 = w.reshape(w.shape[0] // 2, 2, w.shape[1] // 2, 2).sum((1, 3))
+        levels.append((c2, w2))
+    # the coarsest level: its average colour
+    c, w = levels[-1]
+    fill = np.where(w[..., None] > 0, c / np.maximum(w[..., None], 1e-12), 0)
+    for c, w in reversed(levels[:-1]):
+        h, wd = w.shape
+        up = _upsample(fill, h, wd)
+        avg = c / np.maximum(w[..., None], 1e-12)
+        fill = np.where(w[..., None] > 0, avg * np.minimum(w[..., None], 1) + up * (1 - np.minimum(w[..., None], 1)), up)
+    return np.where(known[..., None], color, fill[:H, :W]).astype(color.dtype)
+
+
+def _upsample(img: np.ndarray, h: int, w: int) -> np.ndarray:
+    """Bilinear upsampling of a level to the next finer (h, w) (texel centres aligned)."""
+    hc, wc = img.shape[:2]
+    y = (np.arange(h) + 0.5) / 2 - 0.5
+    x = (np.arange(w) + 0.5) / 2 - 0.5
+    y0 = np.clip(np.floor(y).astype(np.int64), 0, hc - 1)
+    x0 = np.clip(np.floor(x).astype(np.int64), 0, wc - 1)
+    y1, x1 = np.minimum(y0 + 1, hc - 1), np.minimum(x0 + 1, wc - 1)
+    ay = np.clip(y - y0, 0, 1)[:, None, None]
+    ax = np.clip(x - x0, 0, 1)[None, :, None]
+    top = img[y0][:, x0] * (1 - ax) + img[y0][:, x1] * ax
+    bot = img[y1][:, x0] * (1 - ax) + img[y1][:, x1] * ax
+    return top * (1 - ay) + bot * ay
+
+
+def bake(parts: dict, views: list, size: int = 1024, *, cos_min: float = 0.2, tol: float = 0.002,
+         erode: int = 1, outlier: float = 0.15, flat=FLAT_SRGB):
+    """Bake a texture per part.
+
+    ``parts``: name -> world-frame :class:`Mesh` with ``uv`` (and ``vmap``, so normals are smooth
+    across seams); every part occludes every other. ``views``: :class:`BakeView` list.
+    Returns ``({name: (size, size, 3) uint8 sRGB}, {name: BakeStats})``; texture row 0 is v = 1.
+    """
+    S = int(size)
+    if not parts:
+        raise InputError("nothing to bake: no meshes")
+    names = list(parts)
+    # one z-buffer per view over all parts, remembering which part owns each face
+    allv, allf, owner, off = [], [], [], 0
+    for k, n in enumerate(names):
+        m = parts[n]
+        allv.append(m.vertices.astype(np.float64))
+        allf.append(m.faces.astype(np.int64) + off)
+        owner.append(np.full(len(m.faces), k, np.int64))
+        off += len(m.vertices)
+    allv, allf, owner = np.concatenate(allv), np.concatenate(allf), np.concatenate(owner)
+    buffers = []
+    for bv in views:
+        H, W = bv.image.shape[:2]
+        depth, tri = zbuffer(allv, allf, bv.K, bv.cTw, W, H)
+        own = np.where(tri >= 0, owner[np.maximum(tri, 0)], -1)
+        buffers.append((depth, own))
+
+    textures, stats = {}, {}
+    for k, n in enumerate(names):
+        m = parts[n]
+        pix, tri, bary = texels(m, S)
+        st = BakeStats(texels=len(pix))
+        stats[n] = st
+        if not len(pix):
+            textures[n] = np.tile(np.rint(np.asarray(flat) * 255).astype(np.uint8), (S, S, 1))
+            continue
+        welded = m.welded()
+        vn = vertex_normals(welded.vertices, welded.faces)
+        vn = vn[m.vmap] if m.vmap is not None else vn
+        fv = m.faces[tri]
+        P = np.einsum("ij,ijk->ik", bary, m.vertices.astype(np.float64)[fv])
+        N = np.einsum("ij,ijk->ik", bary, vn[fv])
+        N /= np.linalg.norm(N, axis=1, keepdims=True) + 1e-12
+        T = len(pix)
+        V = len(views)
+        cols = np.zeros((T, V, 3), np.float32)     # linear RGB
+        wts = np.zeros((T, V), np.float32)
+        for j, (bv, (depth, own)) in enumerate(zip(views, buffers)):
+            H, W = depth.shape
+            R, t = bv.cTw[:3, :3], bv.cTw[:3, 3]
+            pc = P @ R.T + t
+            z = pc[:, 2]
+            centre = -R.T @ t
+            ray = centre - P
+            dist = np.linalg.norm(ray, axis=1)
+            cos = np.einsum("ij,ij->i", N, ray) / np.maximum(dist, 1e-12)
+            ok = (z > 1e-4) & (cos >= cos_min)
+            zs = np.where(ok, z, 1.0)
+            u = bv.K[0, 0] * pc[:, 0] / zs + bv.K[0, 2]
+            v = bv.K[1, 1] * pc[:, 1] / zs + bv.K[1, 2]
+            ok &= (u >= 0) & (u < W) & (v >= 0) & (v < H)
+            col = np.clip(u, 0, W - 1).astype(np.int64)
+            row = np.clip(v, 0, H - 1).astype(np.int64)
+            region = _erode(own == k, erode)
+            if n in bv.masks:
+                region &= _erode(bv.masks[n], erode)
+            ok &= region[row, col]
+            tan = np.sqrt(np.maximum(1 - cos ** 2, 0)) / np.maximum(cos, cos_min)
+            slack = tol + 1.5 * (zs / bv.K[0, 0]) * tan
+            ok &= z <= depth[row, col] + slack
+            idx = np.nonzero(ok)[0]
+            st.per_view.append(int(len(idx)))
+            if not len(idx):
+                continue
+            lin = _linear_image(bv)
+            cols[idx, j] = _bilinear(lin, u[idx] - 0.5, v[idx] - 0.5)
+            wts[idx, j] = (cos[idx] ** 2 / z[idx] ** 2).astype(np.float32)
+        color, seen, rejected = _blend(cols, wts, outlier)
+        st.seen, st.rejected = int(seen.sum()), int(rejected)
+        if not seen.any():
+            textures[n] = np.tile(np.rint(np.asarray(flat) * 255).astype(np.uint8), (S, S, 1))
+            continue
+        img = np.zeros((S * S, 3), np.float32)
+        known = np.zeros(S * S, bool)
+        img[pix[seen]] = color[seen]
+        known[pix[seen]] = True
+        img = push_pull(img.reshape(S, S, 3), known.reshape(S, S))
+        textures[n] = np.rint(linear_to_srgb(img) * 255).astype(np.uint8)
+    return textures, stats
+
+
+def _linear_image(bv: BakeView) -> np.ndarray:
+    lin = getattr(bv, "_linear", None)
+    if lin is None:
+        lin = srgb_to_linear(bv.image).astype(np.float32)
+        bv._linear = lin
+    return lin
+
+
+def _blend(cols: np.ndarray, wts: np.ndarray, outlier: float):
+    """Robust per-texel blend of (T, V, 3) linear samples with weights (T, V) (0 = not seen).
+    Returns linear colours (T, 3), the seen mask (T,) and how many samples were dropped."""
+    seen = wts.sum(1) > 0
+    srgb = linear_to_srgb(cols)
+    lum = srgb @ np.array([0.2126, 0.7152, 0.0722], np.float32)
+    # weighted median of luminance: sort each texel's samples (unseen ones last, weight 0)
+    lum_s = np.where(wts > 0, lum, np.inf)
+    order = np.argsort(lum_s, axis=1)
+    w_sorted = np.take_along_axis(wts, order, 1)
+    cum = np.cumsum(w_sorted, 1)
+    half = 0.5 * cum[:, -1:]
+    k = np.argmax(cum >= half, axis=1)
+    ref_view = order[np.arange(len(order)), k]
+    ref = srgb[np.arange(len(order)), ref_view]
+    dev = np.abs(srgb - ref[:, None, :]).max(2)
+    inlier = (wts > 0) & (dev <= outlier)
+    rejected = int(((wts > 0) & ~inlier).sum())
+    w = np.where(inlier, wts, 0)
+    tot = w.sum(1, keepdims=True)
+    color = (cols * w[..., None]).sum(1) / np.maximum(tot, 1e-30)
+    return color.astype(np.float32), seen, rejected
+
+
+def load_image(path) -> np.ndarray:
+    """An image file as (H, W, 3) uint8 sRGB (Pillow; alpha dropped); errors name the file."""
+    from PIL import Image
+
+    try:
+        with Image.open(path) as im:
+            return np.asarray(im.convert("RGB"))
+    except (OSError, ValueError) as e:
+        raise InputError(f"cannot read view image {path}: {e}") from None
+
+
+def texture_result(result, size: int = 1024, masks: dict | None = None, padding: int = 2, **kw):
+    """``result`` with its hand and object unwrapped (:func:`~hoi_core.texture.atlas.unwrap`) and
+    textured from its views' images (views without an image are skipped).
+
+    ``masks``: optional ``{view name: {"hand"|"object": (H, W) bool}}`` segmentation per view.
+    Returns ``(Result, {part: BakeStats}, timings)``; the input is not modified.
+    """
+    import copy
+    import time
+
+    from hoi_core.texture.atlas import unwrap
+
+    t0 = time.perf_counter()
+    out = copy.copy(result)
+    names = [p for p in ("hand", "object") if getattr(result, p) is not None]
+    if not names:
+        raise InputError("the result has neither a hand nor an object mesh to texture")
+    views = []
+    for v in result.views:
+        if v.image is None:
+            continue
+        img = load_image(v.image)
+        if img.shape[:2] != (v.height, v.width):
+            raise InputError(f"view {v.name}: image {v.image} is {img.shape[1]}x{img.shape[0]}, "
+                             f"the camera says {v.width}x{v.height}")
+        views.append(BakeView(v.K, v.cTw, img, dict((masks or {}).get(v.name, {}))))
+    if not views:
+        raise InputError("the result has no view images to bake textures from")
+    t1 = time.perf_counter()
+    parts_h = {p: unwrap(getattr(result, p), size, padding) for p in names}
+    t2 = time.perf_counter()
+    parts_w = {p: m.transformed(result.wTh) for p, m in parts_h.items()}
+    tex, stats = bake(parts_w, views, size, **kw)
+    t3 = time.perf_counter()
+    for p in names:
+        setattr(out, p, parts_h[p])
+        setattr(out, f"{p}_texture", tex[p])
+    out.timings = {**result.timings, "texture_load_s": round(t1 - t0, 4), "texture_unwrap_s": round(t2 - t1, 4),
+                   "texture_bake_s": round(t3 - t2, 4)}
+    out.source = {**result.source, "texture": f"baked from {len(views)} views at {int(size)}px",
+                  **{f"texture_{p}_seen": round(stats[p].seen_fraction, 4) for p in names}}
+    return out, stats, {"load_s": t1 - t0, "unwrap_s": t2 - t1, "bake_s": t3 - t2}
