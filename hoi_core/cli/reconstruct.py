@@ -34,6 +34,9 @@ def register(sub):
     p.add_argument("--res", type=int, default=None, help="svho: output grid resolution (default: the autoencoder's)")
     p.add_argument("--decode", default="near", help="svho: near (coarse-to-fine near the surface) or dense")
     p.add_argument("--per-view", action="store_true", help="svho: also store each view's own reconstruction")
+    p.add_argument("--texture", action="store_true",
+                   help="UV-unwrap hand and object and bake colour textures from the views (docs/texture.md)")
+    p.add_argument("--texture-size", type=int, default=1024, help="texture size in texels (default 1024)")
     p.add_argument("--overwrite", action="store_true", help="replace a non-empty --out")
     p.set_defaults(func=cmd_reconstruct)
 
@@ -52,15 +55,18 @@ def cmd_reconstruct(args) -> int:
                              "is evaluated by `hoi eval multiview --method svho --wrist estimate`")
         if args.object_mode:
             raise InputError("--object applies to --method image-only only")
-        result, _ = reconstruct_frame(args.frame, args.checkpoint or shipped("svho"), views=args.views,
+        result, details = reconstruct_frame(args.frame, args.checkpoint or shipped("svho"), views=args.views,
                                       fusion=args.fusion, res=args.res, decode=args.decode, per_view=args.per_view)
     else:
         from hoi_core.infer.image_only import DEFAULT_OBJECT_MODE, reconstruct_image_only
         if args.per_view or args.res is not None or args.decode != "near" or args.fusion != "mean":
             raise InputError("--per-view, --res, --decode and --fusion apply to --method svho only")
-        result, _ = reconstruct_image_only(args.frame, views=args.views, object_mode=args.object_mode or DEFAULT_OBJECT_MODE,
+        result, details = reconstruct_image_only(args.frame, views=args.views, object_mode=args.object_mode or DEFAULT_OBJECT_MODE,
                                            wrist=args.wrist, side=args.side, segmenter=args.segmenter,
                                            keypoints=args.keypoints, resolver=args.resolver, svho=args.checkpoint)
+    if args.texture:
+        from hoi_core.texture.bake import texture_result
+        result, tstats, _ = texture_result(result, size=args.texture_size, masks=_masks(details, result))
     out = write_result(result, out, overwrite=args.overwrite)
     parts = []
     for p in ("hand", "object"):
@@ -68,4 +74,21 @@ def cmd_reconstruct(args) -> int:
         parts.append(f"{p} {len(m.faces)} faces" if m is not None else f"{p} none ({result.source.get(p + '_missing')})")
     print(f"{out}: {method}, {', '.join(parts)}; views {result.source['views_used']}; "
           f"{result.timings['total_s']:.2f} s")
+    if args.texture:
+        print("textures: " + ", ".join(f"{p} {s.seen_fraction:.0%} of texels seen" for p, s in tstats.items())
+              + f"; unwrap {result.timings['texture_unwrap_s']:.2f} s, bake {result.timings['texture_bake_s']:.2f} s")
     return 0
+
+
+def _masks(details, result) -> dict | None:
+    """The image-only route's segmentation per view (hand, object) to narrow the bake; None for SVHO."""
+    p2d = details.get("views2d") if isinstance(details, dict) else None
+    if p2d is None:
+        return None
+    from hoi_core.models.segmenter import CLASS_NAMES
+
+    out = {}
+    for v, probs in zip(result.views, p2d.probs):
+        lab = probs.argmax(-1)
+        out[v.name] = {"hand": lab == CLASS_NAMES.index("hand"), "object": lab == CLASS_NAMES.index("object")}
+    return out

@@ -12,6 +12,9 @@ import numpy as np
 from hoi_core.errors import InputError
 from hoi_core.result import Mesh
 
+#: fraction of the texture the charts' area is scaled to (before packing)
+FILL = 0.45
+
 
 def _generate(xatlas, v, f, texels_per_unit: float, size: int, padding: int):
     atlas = xatlas.Atlas()
@@ -37,16 +40,21 @@ def unwrap(mesh: Mesh, size: int = 1024, padding: int = 2) -> Mesh:
     f = np.ascontiguousarray(mesh.faces, np.uint32)
     if not len(f):
         raise InputError("cannot unwrap a mesh without faces")
-    atlas = _generate(xatlas, v, f, 0.0, size, padding)
-    # xatlas' own choice of texels per metre (texels_per_unit 0) packs into a rectangle well inside
-    # ``size``; scale it so the charts fill the square texture, backing off if they overflow it
-    tpu = float(atlas.texels_per_unit) * 0.98 * size / max(atlas.width, atlas.height, 1)
-    for _ in range(6):
-        big = _generate(xatlas, v, f, tpu, size, padding)
-        if big.atlas_count == 1 and max(big.width, big.height) <= size:
-            atlas = big
+    # texels per metre so the charts fill about 45 % of the square (xatlas' packing then reaches ~50 %
+    # utilisation; its own default, texels_per_unit 0, packs into a far smaller rectangle); one
+    # chart computation when that fits, a smaller scale when the charts overflow into a second atlas
+    d = v[f].astype(np.float64)
+    area = 0.5 * np.linalg.norm(np.cross(d[:, 1] - d[:, 0], d[:, 2] - d[:, 0]), axis=1).sum()
+    if not area > 0:
+        raise InputError("cannot unwrap a mesh whose faces have no area")
+    tpu = size * np.sqrt(FILL / area)
+    for _ in range(8):
+        atlas = _generate(xatlas, v, f, tpu, size, padding)
+        if atlas.atlas_count == 1 and max(atlas.width, atlas.height) <= size:
             break
-        tpu *= 0.92
+        tpu *= 0.9
+    else:
+        atlas = _generate(xatlas, v, f, 0.0, size, padding)   # xatlas' own (smaller) scale
     vmap, faces, uv = atlas[0]
     w, h = atlas.width, atlas.height
     uv = np.asarray(uv, np.float64)

@@ -158,18 +158,19 @@ def push_pull(color: np.ndarray, known: np.ndarray) -> np.ndarray:
 
 
 def _upsample(img: np.ndarray, h: int, w: int) -> np.ndarray:
-    """Bilinear upsampling of a level to the next finer (h, w) (texel centres aligned)."""
+    """Bilinear upsampling of a level to the next finer (h, w) (texel centres aligned), one axis
+    at a time."""
     hc, wc = img.shape[:2]
-    y = (np.arange(h) + 0.5) / 2 - 0.5
-    x = (np.arange(w) + 0.5) / 2 - 0.5
-    y0 = np.clip(np.floor(y).astype(np.int64), 0, hc - 1)
-    x0 = np.clip(np.floor(x).astype(np.int64), 0, wc - 1)
-    y1, x1 = np.minimum(y0 + 1, hc - 1), np.minimum(x0 + 1, wc - 1)
-    ay = np.clip(y - y0, 0, 1)[:, None, None]
-    ax = np.clip(x - x0, 0, 1)[None, :, None]
-    top = img[y0][:, x0] * (1 - ax) + img[y0][:, x1] * ax
-    bot = img[y1][:, x0] * (1 - ax) + img[y1][:, x1] * ax
-    return top * (1 - ay) + bot * ay
+
+    def taps(n, nc):
+        x = (np.arange(n) + 0.5) / 2 - 0.5
+        x0 = np.clip(np.floor(x).astype(np.int64), 0, nc - 1)
+        return x0, np.minimum(x0 + 1, nc - 1), np.clip(x - x0, 0, 1).astype(np.float32)
+
+    y0, y1, ay = taps(h, hc)
+    rows = img[y0] * (1 - ay)[:, None, None] + img[y1] * ay[:, None, None]
+    x0, x1, ax = taps(w, wc)
+    return rows[:, x0] * (1 - ax)[None, :, None] + rows[:, x1] * ax[None, :, None]
 
 
 def bake(parts: dict, views: list, size: int = 1024, *, cos_min: float = 0.2, tol: float = 0.002,
@@ -207,93 +208,109 @@ def bake(parts: dict, views: list, size: int = 1024, *, cos_min: float = 0.2, to
         st = BakeStats(texels=len(pix))
         stats[n] = st
         if not len(pix):
-            textures[n] = np.tile(np.rint(np.asarray(flat) * 255).astype(np.uint8), (S, S, 1))
+            textures[n] = _flat(flat, S)
             continue
         welded = m.welded()
         vn = vertex_normals(welded.vertices, welded.faces)
         vn = vn[m.vmap] if m.vmap is not None else vn
         fv = m.faces[tri]
-        P = np.einsum("ij,ijk->ik", bary, m.vertices.astype(np.float64)[fv])
-        N = np.einsum("ij,ijk->ik", bary, vn[fv])
+        bary = bary.astype(np.float32)
+        P = np.einsum("ij,ijk->ik", bary, m.vertices[fv])
+        N = np.einsum("ij,ijk->ik", bary, vn.astype(np.float32)[fv])
         N /= np.linalg.norm(N, axis=1, keepdims=True) + 1e-12
-        T = len(pix)
-        V = len(views)
-        cols = np.zeros((T, V, 3), np.float32)     # linear RGB
-        wts = np.zeros((T, V), np.float32)
+        T, V = len(pix), len(views)
+        srgb = np.zeros((V, T, 3), np.float32)     # samples, sRGB (robust test)
+        lin = np.zeros((V, T, 3), np.float32)      # the same samples, linear RGB (blend)
+        wts = np.zeros((V, T), np.float32)
         for j, (bv, (depth, own)) in enumerate(zip(views, buffers)):
             H, W = depth.shape
-            R, t = bv.cTw[:3, :3], bv.cTw[:3, 3]
-            pc = P @ R.T + t
-            z = pc[:, 2]
-            centre = -R.T @ t
-            ray = centre - P
-            dist = np.linalg.norm(ray, axis=1)
+            R, t = bv.cTw[:3, :3].astype(np.float32), bv.cTw[:3, 3].astype(np.float32)
+            ray = (-R.T @ t)[None, :] - P
+            dist = np.sqrt(np.einsum("ij,ij->i", ray, ray))
             cos = np.einsum("ij,ij->i", N, ray) / np.maximum(dist, 1e-12)
-            ok = (z > 1e-4) & (cos >= cos_min)
+            idx = np.nonzero(cos >= cos_min)[0]           # facing the camera
+            pc = P[idx] @ R.T + t
+            z = pc[:, 2]
+            ok = z > 1e-4
             zs = np.where(ok, z, 1.0)
             u = bv.K[0, 0] * pc[:, 0] / zs + bv.K[0, 2]
             v = bv.K[1, 1] * pc[:, 1] / zs + bv.K[1, 2]
             ok &= (u >= 0) & (u < W) & (v >= 0) & (v < H)
-            col = np.clip(u, 0, W - 1).astype(np.int64)
-            row = np.clip(v, 0, H - 1).astype(np.int64)
+            idx, u, v, z, c = idx[ok], u[ok], v[ok], z[ok], cos[idx][ok]
+            col, row = u.astype(np.int64), v.astype(np.int64)
             region = _erode(own == k, erode)
             if n in bv.masks:
                 region &= _erode(bv.masks[n], erode)
-            ok &= region[row, col]
-            tan = np.sqrt(np.maximum(1 - cos ** 2, 0)) / np.maximum(cos, cos_min)
-            slack = tol + 1.5 * (zs / bv.K[0, 0]) * tan
-            ok &= z <= depth[row, col] + slack
-            idx = np.nonzero(ok)[0]
+            tan = np.sqrt(np.maximum(1 - c * c, 0)) / c
+            ok = region[row, col] & (z <= depth[row, col] + tol + 1.5 * (z / bv.K[0, 0]) * tan)
+            idx, u, v, z, c = idx[ok], u[ok], v[ok], z[ok], c[ok]
             st.per_view.append(int(len(idx)))
             if not len(idx):
                 continue
-            lin = _linear_image(bv)
-            cols[idx, j] = _bilinear(lin, u[idx] - 0.5, v[idx] - 0.5)
-            wts[idx, j] = (cos[idx] ** 2 / z[idx] ** 2).astype(np.float32)
-        color, seen, rejected = _blend(cols, wts, outlier)
+            both = _bilinear(_both(bv), u - 0.5, v - 0.5)
+            srgb[j, idx], lin[j, idx] = both[:, :3], both[:, 3:]
+            wts[j, idx] = c * c / (z * z)
+        color, seen, rejected = _blend(srgb, lin, wts, outlier)
         st.seen, st.rejected = int(seen.sum()), int(rejected)
         if not seen.any():
-            textures[n] = np.tile(np.rint(np.asarray(flat) * 255).astype(np.uint8), (S, S, 1))
+            textures[n] = _flat(flat, S)
             continue
         img = np.zeros((S * S, 3), np.float32)
         known = np.zeros(S * S, bool)
         img[pix[seen]] = color[seen]
         known[pix[seen]] = True
         img = push_pull(img.reshape(S, S, 3), known.reshape(S, S))
-        textures[n] = np.rint(linear_to_srgb(img) * 255).astype(np.uint8)
+        textures[n] = linear_to_srgb_u8(img)
     return textures, stats
 
 
-def _linear_image(bv: BakeView) -> np.ndarray:
-    lin = getattr(bv, "_linear", None)
-    if lin is None:
-        lin = srgb_to_linear(bv.image).astype(np.float32)
-        bv._linear = lin
-    return lin
+def _flat(flat, S: int) -> np.ndarray:
+    return np.tile(np.rint(np.asarray(flat) * 255).astype(np.uint8), (S, S, 1))
 
 
-def _blend(cols: np.ndarray, wts: np.ndarray, outlier: float):
-    """Robust per-texel blend of (T, V, 3) linear samples with weights (T, V) (0 = not seen).
-    Returns linear colours (T, 3), the seen mask (T,) and how many samples were dropped."""
-    seen = wts.sum(1) > 0
-    srgb = linear_to_srgb(cols)
+_LUT_N = 1 << 14
+_LUT = None
+
+
+def linear_to_srgb_u8(x: np.ndarray) -> np.ndarray:
+    """Linear RGB floats to sRGB uint8 through a 16384-entry table (exact to the code value: the
+    table's step, 1/16384 linear, moves sRGB by at most 0.8 of a code value near black)."""
+    global _LUT
+    if _LUT is None:
+        _LUT = np.rint(linear_to_srgb((np.arange(_LUT_N + 1) / _LUT_N)) * 255).astype(np.uint8)
+    i = np.rint(np.clip(x, 0, 1) * _LUT_N).astype(np.int32)
+    return _LUT[i]
+
+
+def _both(bv: BakeView) -> np.ndarray:
+    """The view's image as (H, W, 6): sRGB and linear RGB side by side (one bilinear lookup)."""
+    both = getattr(bv, "_both", None)
+    if both is None:
+        both = np.concatenate([bv.image, srgb_to_linear(bv.image).astype(np.float32)], axis=2)
+        bv._both = both
+    return both
+
+
+def _blend(srgb: np.ndarray, lin: np.ndarray, wts: np.ndarray, outlier: float):
+    """Robust per-texel blend of (V, T, 3) samples (sRGB and linear) with weights (V, T)
+    (0 = not seen). Returns linear colours (T, 3), the seen mask (T,) and how many samples were
+    dropped."""
+    seen = (wts > 0).any(0)
+    color = np.zeros((wts.shape[1], 3), np.float32)
+    ids = np.nonzero(seen)[0]
+    srgb, lin, wts = srgb[:, ids], lin[:, ids], wts[:, ids]
     lum = srgb @ np.array([0.2126, 0.7152, 0.0722], np.float32)
     # weighted median of luminance: sort each texel's samples (unseen ones last, weight 0)
-    lum_s = np.where(wts > 0, lum, np.inf)
-    order = np.argsort(lum_s, axis=1)
-    w_sorted = np.take_along_axis(wts, order, 1)
-    cum = np.cumsum(w_sorted, 1)
-    half = 0.5 * cum[:, -1:]
-    k = np.argmax(cum >= half, axis=1)
-    ref_view = order[np.arange(len(order)), k]
-    ref = srgb[np.arange(len(order)), ref_view]
-    dev = np.abs(srgb - ref[:, None, :]).max(2)
-    inlier = (wts > 0) & (dev <= outlier)
-    rejected = int(((wts > 0) & ~inlier).sum())
-    w = np.where(inlier, wts, 0)
-    tot = w.sum(1, keepdims=True)
-    color = (cols * w[..., None]).sum(1) / np.maximum(tot, 1e-30)
-    return color.astype(np.float32), seen, rejected
+    order = np.argsort(np.where(wts > 0, lum, np.inf), axis=0)
+    cum = np.cumsum(np.take_along_axis(wts, order, 0), 0)
+    k = np.argmax(cum >= 0.5 * cum[-1:], axis=0)
+    cols = np.arange(len(ids))
+    ref = srgb[order[k, cols], cols]
+    dev = np.abs(srgb - ref[None]).max(2)
+    w = np.where(dev <= outlier, wts, 0)
+    rejected = int(((wts > 0) & (w == 0)).sum())
+    color[ids] = np.einsum("vt,vtc->tc", w, lin) / np.maximum(w.sum(0)[:, None], 1e-30)
+    return color, seen, rejected
 
 
 def load_image(path) -> np.ndarray:
