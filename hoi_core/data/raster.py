@@ -33,14 +33,16 @@ def _screen(vertices, K, cTw):
     return u, w, z
 
 
-def fragments(tu, tw, width: int, height: int):
+def fragments(tu, tw, width: int, height: int, dtype=np.float64):
     """Rasterise 2D triangles: ``tu``, ``tw`` (F, 3) are the corners' column and row coordinates with
     pixel centres at integers. Yields chunks ``(pixel, tri, bary)`` — flat pixel indices (row-major,
     ``width`` columns), the covering triangle's index and its barycentric weights (n, 3) — for every
     pixel centre inside a triangle (edges count as inside, so a centre on a shared edge appears once
-    per triangle). Temporaries stay below ``_CHUNK`` pixel tests."""
+    per triangle). Temporaries stay below ``_CHUNK`` pixel tests. ``dtype`` is the arithmetic's
+    float type: float32 is about twice as fast and may misplace a pixel centre within ~1e-6 of the
+    image size from an edge (texture baking's texel lookup uses it; z-buffers keep float64)."""
     W, H = int(width), int(height)
-    tu, tw = np.asarray(tu, np.float64), np.asarray(tw, np.float64)
+    tu, tw = np.asarray(tu, dtype), np.asarray(tw, dtype)
     if not len(tu):
         return
     ok = np.isfinite(tu).all(1) & np.isfinite(tw).all(1)
@@ -59,16 +61,19 @@ def fragments(tu, tw, width: int, height: int):
         stop = int(np.searchsorted(ends, base + _CHUNK, side="right"))
         stop = max(stop, start + 1)
         c = counts[start:stop]
-        tri = np.repeat(np.arange(start, stop), c)
-        local = np.arange(int(c.sum())) - np.repeat(np.cumsum(c) - c, c)
-        px = x0[tri] + local % nx[tri]
-        py = y0[tri] + local // nx[tri]
+        it = np.int32 if W * H < 2**31 else np.int64
+        tri = np.repeat(np.arange(start, stop, dtype=it), c)
+        local = np.arange(int(c.sum()), dtype=it) - np.repeat((np.cumsum(c) - c).astype(it), c)
+        nxt = nx.astype(it)[tri]
+        px = x0.astype(it)[tri] + local % nxt
+        py = y0.astype(it)[tri] + local // nxt
+        px_f, py_f = px.astype(dtype), py.astype(dtype)
         ax, ay = tu[tri, 0], tw[tri, 0]
         bx, by = tu[tri, 1], tw[tri, 1]
         cx, cy = tu[tri, 2], tw[tri, 2]
-        e0 = (bx - ax) * (py - ay) - (by - ay) * (px - ax)   # weight of corner c
-        e1 = (cx - bx) * (py - by) - (cy - by) * (px - bx)   # weight of corner a
-        e2 = (ax - cx) * (py - cy) - (ay - cy) * (px - cx)   # weight of corner b
+        e0 = (bx - ax) * (py_f - ay) - (by - ay) * (px_f - ax)   # weight of corner c
+        e1 = (cx - bx) * (py_f - by) - (cy - by) * (px_f - bx)   # weight of corner a
+        e2 = (ax - cx) * (py_f - cy) - (ay - cy) * (px_f - cx)   # weight of corner b
         area = (bx - ax) * (cy - ay) - (by - ay) * (cx - ax)
         inside = ((e0 >= 0) & (e1 >= 0) & (e2 >= 0)) | ((e0 <= 0) & (e1 <= 0) & (e2 <= 0))
         inside &= area != 0

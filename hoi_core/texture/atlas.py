@@ -28,16 +28,16 @@ def _generate(xatlas, v, f, texels_per_unit: float, size: int, padding: int):
     return atlas
 
 
-def unwrap(mesh: Mesh, size: int = 1024, padding: int = 2) -> Mesh:
-    """``mesh`` split at UV seams with ``uv`` (N,2) in [0,1] (v up, OpenGL/Blender convention) for a
-    ``size`` x ``size`` texture and ``vmap``. Colours follow their vertices."""
+def layout(vertices, faces, size: int = 1024, padding: int = 2):
+    """xatlas' atlas of a triangle mesh: ``(vmap, faces, uv)`` — each split vertex's index in
+    ``vertices``, the split faces and uv (N,2) float32 in [0, 1] (v up) for a ``size``² texture."""
     import xatlas
 
     size = int(size)
     if size < 16:
         raise InputError(f"texture size must be at least 16 texels, got {size}")
-    v = np.ascontiguousarray(mesh.vertices, np.float32)
-    f = np.ascontiguousarray(mesh.faces, np.uint32)
+    v = np.ascontiguousarray(vertices, np.float32)
+    f = np.ascontiguousarray(faces, np.uint32)
     if not len(f):
         raise InputError("cannot unwrap a mesh without faces")
     # texels per metre so the charts fill about 45 % of the square (xatlas' packing then reaches ~50 %
@@ -55,13 +55,79 @@ def unwrap(mesh: Mesh, size: int = 1024, padding: int = 2) -> Mesh:
         tpu *= 0.9
     else:
         atlas = _generate(xatlas, v, f, 0.0, size, padding)   # xatlas' own (smaller) scale
-    vmap, faces, uv = atlas[0]
+    vmap, faces_out, uv = atlas[0]
     w, h = atlas.width, atlas.height
-    uv = np.asarray(uv, np.float64)
     # xatlas normalises by the packed atlas' own width/height (≤ size); place it in the size² texture
     # with the same texel pitch, keeping texel centres on texel centres
-    uv = uv * np.array([w, h]) / size
-    vmap = np.asarray(vmap, np.int64)
+    uv = np.asarray(uv, np.float64) * np.array([w, h]) / size
+    return (np.asarray(vmap, np.int32), np.asarray(faces_out, np.int32),
+            np.clip(uv, 0.0, 1.0).astype(np.float32))
+
+
+def apply_layout(mesh: Mesh, vmap, faces, uv) -> Mesh:
+    """``mesh`` split by a layout of its topology (:func:`layout`); colours follow their vertices."""
+    vmap = np.asarray(vmap, np.int32)
     colors = mesh.colors[vmap] if mesh.colors is not None else None
-    return Mesh(mesh.vertices[vmap], np.asarray(faces, np.int32), colors,
-                uv=np.clip(uv, 0.0, 1.0).astype(np.float32), vmap=vmap.astype(np.int32))
+    return Mesh(mesh.vertices[vmap], np.asarray(faces, np.int32), colors, uv=np.asarray(uv, np.float32), vmap=vmap)
+
+
+def unwrap(mesh: Mesh, size: int = 1024, padding: int = 2) -> Mesh:
+    """``mesh`` split at UV seams with ``uv`` (N,2) in [0,1] (v up, OpenGL/Blender convention) for a
+    ``size`` x ``size`` texture and ``vmap``. Colours follow their vertices."""
+    return apply_layout(mesh, *layout(mesh.vertices, mesh.faces, size, padding))
+
+
+def builtin_hand_template(mesh: Mesh):
+    """The rest-pose vertices of the built-in hand (right or left) when ``mesh`` has its topology,
+    else None."""
+    from hoi_core.hand.numpy_hand import builtin_arrays
+
+    for side in ("right", "left"):
+        a = builtin_arrays(side)
+        if len(a["template"]) == len(mesh.vertices) and np.array_equal(a["faces"], mesh.faces):
+            return a["template"]
+    return None
+
+
+def unwrap_hand(mesh: Mesh, size: int = 1024, padding: int = 2) -> Mesh:
+    """A hand with the built-in model's topology gets the atlas of the model's rest pose (the same
+    UVs in every frame and every pose, so an artist's texture edits and a sequence's textures line
+    up), cached on disk (``$HOI_CACHE_DIR``, else ``$XDG_CACHE_HOME/hoi``, under ``uv/``); any other
+    mesh is unwrapped as it is (:func:`unwrap`)."""
+    import hashlib
+
+    import xatlas
+
+    f = np.ascontiguousarray(mesh.faces, np.int32)
+    key = hashlib.sha1(f.tobytes() + f"{len(mesh.vertices)}|{int(size)}|{int(padding)}|{FILL}|"
+                       f"{getattr(xatlas, '__version__', '')}|rest-v1".encode()).hexdigest()[:20]
+    path = _cache_dir() / f"hand-{key}.npz"
+    try:
+        with np.load(path) as z:
+            vmap, faces, uv = z["vmap"], z["faces"], z["uv"]
+        if (vmap.ndim == 1 and len(vmap) and 0 <= vmap.min() and vmap.max() < len(mesh.vertices)
+                and faces.ndim == 2 and faces.shape[1] == 3 and faces.max() < len(vmap)
+                and uv.shape == (len(vmap), 2) and np.isfinite(uv).all()):
+            return apply_layout(mesh, vmap, faces, uv)
+    except (OSError, KeyError, ValueError, EOFError):
+        pass
+    template = builtin_hand_template(mesh)
+    if template is None:
+        return unwrap(mesh, size, padding)
+    vmap, faces, uv = layout(template, f, size, padding)
+    try:
+        import io
+
+        from hoi_core import atomic
+        buf = io.BytesIO()
+        np.savez(buf, vmap=vmap, faces=faces, uv=uv)
+        atomic.write_bytes(path, buf.getvalue(), fsync=False)
+    except OSError:
+        pass   # a read-only cache only costs the next run the unwrap
+    return apply_layout(mesh, vmap, faces, uv)
+
+
+def _cache_dir():
+    from hoi_core.data.real import cache_root
+
+    return cache_root() / "uv"

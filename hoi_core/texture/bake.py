@@ -86,7 +86,7 @@ def texels(mesh: Mesh, size: int):
     tu = uv[f, 0] * S - 0.5
     tw = (1.0 - uv[f, 1]) * S - 0.5
     pix, tri, bary = [], [], []
-    for p, t, b in fragments(tu, tw, S, S):
+    for p, t, b in fragments(tu, tw, S, S, dtype=np.float32):
         pix.append(p)
         tri.append(t)
         bary.append(b)
@@ -95,6 +95,24 @@ def texels(mesh: Mesh, size: int):
     pix, tri, bary = np.concatenate(pix), np.concatenate(tri), np.concatenate(bary)
     pix, first = np.unique(pix, return_index=True)
     return pix, tri[first], bary[first]
+
+
+def texel_surface(mesh: Mesh, size: int):
+    """The atlas texels of ``mesh`` (:func:`texels`) with the surface point and smooth unit normal
+    each stands for: ``(pix, P, N)``, P and N (T, 3) float32 in the mesh's frame. Normals are those
+    of the welded mesh, so they are continuous across UV seams."""
+    pix, tri, bary = texels(mesh, size)
+    if not len(pix):
+        return pix, np.zeros((0, 3), np.float32), np.zeros((0, 3), np.float32)
+    welded = mesh.welded()
+    vn = vertex_normals(welded.vertices, welded.faces)
+    vn = vn[mesh.vmap] if mesh.vmap is not None else vn
+    fv = mesh.faces[tri]
+    bary = bary.astype(np.float32)
+    P = np.einsum("ij,ijk->ik", bary, mesh.vertices.astype(np.float32)[fv])
+    N = np.einsum("ij,ijk->ik", bary, vn.astype(np.float32)[fv])
+    N /= np.linalg.norm(N, axis=1, keepdims=True) + 1e-12
+    return pix, P, N
 
 
 def _bilinear(image: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
@@ -129,7 +147,8 @@ def _erode(mask: np.ndarray, r: int) -> np.ndarray:
 def push_pull(color: np.ndarray, known: np.ndarray) -> np.ndarray:
     """Fill the texels where ``known`` is False from their neighbours: average the known ones down a
     pyramid (2x2 blocks, weighted by how many are known), then fill each level's holes from the
-    coarser level, bilinearly upsampled. (H, W, C) float in, same out; known texels keep their value."""
+    coarser level, bilinearly upsampled. (H, W, C) float in, same out; known texels keep their value.
+    At full resolution only the unknown texels are interpolated."""
     H, W, C = color.shape
     if known.all():
         return color
@@ -149,12 +168,26 @@ def push_pull(color: np.ndarray, known: np.ndarray) -> np.ndarray:
     # the coarsest level: its average colour
     c, w = levels[-1]
     fill = np.where(w[..., None] > 0, c / np.maximum(w[..., None], 1e-12), 0)
-    for c, w in reversed(levels[:-1]):
+    for c, w in reversed(levels[1:-1]):
         h, wd = w.shape
         up = _upsample(fill, h, wd)
-        avg = c / np.maximum(w[..., None], 1e-12)
-        fill = np.where(w[..., None] > 0, avg * np.minimum(w[..., None], 1) + up * (1 - np.minimum(w[..., None], 1)), up)
-    return np.where(known[..., None], color, fill[:H, :W]).astype(color.dtype)
+        a = np.minimum(w, 1)[..., None]
+        fill = (c / np.maximum(w[..., None], 1e-12)) * a + up * (1 - a)
+    # full resolution: interpolate the half-resolution fill at the unknown texels only
+    out = color.copy()
+    ys, xs = np.nonzero(~known)
+    hc, wc = fill.shape[:2]
+
+    def taps(i, nc):
+        x = (i + 0.5) / 2 - 0.5
+        x0 = np.clip(np.floor(x).astype(np.int64), 0, nc - 1)
+        return x0, np.minimum(x0 + 1, nc - 1), np.clip(x - x0, 0, 1).astype(np.float32)[:, None]
+
+    y0, y1, ay = taps(ys, hc)
+    x0, x1, ax = taps(xs, wc)
+    out[ys, xs] = ((fill[y0, x0] * (1 - ax) + fill[y0, x1] * ax) * (1 - ay)
+                   + (fill[y1, x0] * (1 - ax) + fill[y1, x1] * ax) * ay).astype(color.dtype)
+    return out
 
 
 def _upsample(img: np.ndarray, h: int, w: int) -> np.ndarray:
@@ -171,6 +204,33 @@ def _upsample(img: np.ndarray, h: int, w: int) -> np.ndarray:
     rows = img[y0] * (1 - ay)[:, None, None] + img[y1] * ay[:, None, None]
     x0, x1, ax = taps(w, wc)
     return rows[:, x0] * (1 - ax)[None, :, None] + rows[:, x1] * ax[None, :, None]
+
+
+def visible(P: np.ndarray, N: np.ndarray, bv: BakeView, depth: np.ndarray, region: np.ndarray, *,
+            cos_min: float = 0.2, tol: float = 0.002):
+    """Which surface points (P, N: (T, 3) world frame, float32) the view sees: facing the camera
+    (cos θ ≥ ``cos_min``), projecting inside the image onto a pixel of ``region`` (the part's own,
+    eroded pixels of the z-buffer) and no further than ``tol + 1.5 · (z / f) · tan θ`` behind the
+    z-buffer's ``depth`` there. Returns the points' indices and their pixel coordinates ``u``, ``v``
+    (pixel centres at +0.5), depth ``z`` and ``cos θ``."""
+    H, W = depth.shape
+    R, t = bv.cTw[:3, :3].astype(np.float32), bv.cTw[:3, 3].astype(np.float32)
+    ray = (-R.T @ t)[None, :] - P
+    dist = np.sqrt(np.einsum("ij,ij->i", ray, ray))
+    cos = np.einsum("ij,ij->i", N, ray) / np.maximum(dist, 1e-12)
+    idx = np.nonzero(cos >= cos_min)[0]
+    pc = P[idx] @ R.T + t
+    z = pc[:, 2]
+    ok = z > 1e-4
+    zs = np.where(ok, z, 1.0)
+    u = bv.K[0, 0] * pc[:, 0] / zs + bv.K[0, 2]
+    v = bv.K[1, 1] * pc[:, 1] / zs + bv.K[1, 2]
+    ok &= (u >= 0) & (u < W) & (v >= 0) & (v < H)
+    idx, u, v, z, c = idx[ok], u[ok], v[ok], z[ok], cos[idx][ok]
+    col, row = u.astype(np.int64), v.astype(np.int64)
+    tan = np.sqrt(np.maximum(1 - c * c, 0)) / c
+    ok = region[row, col] & (z <= depth[row, col] + tol + 1.5 * (z / bv.K[0, 0]) * tan)
+    return idx[ok], u[ok], v[ok], z[ok], c[ok]
 
 
 def bake(parts: dict, views: list, size: int = 1024, *, cos_min: float = 0.2, tol: float = 0.002,
@@ -204,53 +264,31 @@ def bake(parts: dict, views: list, size: int = 1024, *, cos_min: float = 0.2, to
     textures, stats = {}, {}
     for k, n in enumerate(names):
         m = parts[n]
-        pix, tri, bary = texels(m, S)
+        pix, P, N = texel_surface(m, S)
         st = BakeStats(texels=len(pix))
         stats[n] = st
         if not len(pix):
             textures[n] = _flat(flat, S)
             continue
-        welded = m.welded()
-        vn = vertex_normals(welded.vertices, welded.faces)
-        vn = vn[m.vmap] if m.vmap is not None else vn
-        fv = m.faces[tri]
-        bary = bary.astype(np.float32)
-        P = np.einsum("ij,ijk->ik", bary, m.vertices[fv])
-        N = np.einsum("ij,ijk->ik", bary, vn.astype(np.float32)[fv])
-        N /= np.linalg.norm(N, axis=1, keepdims=True) + 1e-12
-        T, V = len(pix), len(views)
-        srgb = np.zeros((V, T, 3), np.float32)     # samples, sRGB (robust test)
-        lin = np.zeros((V, T, 3), np.float32)      # the same samples, linear RGB (blend)
-        wts = np.zeros((V, T), np.float32)
-        for j, (bv, (depth, own)) in enumerate(zip(views, buffers)):
-            H, W = depth.shape
-            R, t = bv.cTw[:3, :3].astype(np.float32), bv.cTw[:3, 3].astype(np.float32)
-            ray = (-R.T @ t)[None, :] - P
-            dist = np.sqrt(np.einsum("ij,ij->i", ray, ray))
-            cos = np.einsum("ij,ij->i", N, ray) / np.maximum(dist, 1e-12)
-            idx = np.nonzero(cos >= cos_min)[0]           # facing the camera
-            pc = P[idx] @ R.T + t
-            z = pc[:, 2]
-            ok = z > 1e-4
-            zs = np.where(ok, z, 1.0)
-            u = bv.K[0, 0] * pc[:, 0] / zs + bv.K[0, 2]
-            v = bv.K[1, 1] * pc[:, 1] / zs + bv.K[1, 2]
-            ok &= (u >= 0) & (u < W) & (v >= 0) & (v < H)
-            idx, u, v, z, c = idx[ok], u[ok], v[ok], z[ok], cos[idx][ok]
-            col, row = u.astype(np.int64), v.astype(np.int64)
+        ids, srgb, lin, wts = [], [], [], []     # one entry per (texel, view that sees it)
+        for bv, (depth, own) in zip(views, buffers):
             region = _erode(own == k, erode)
             if n in bv.masks:
                 region &= _erode(bv.masks[n], erode)
-            tan = np.sqrt(np.maximum(1 - c * c, 0)) / c
-            ok = region[row, col] & (z <= depth[row, col] + tol + 1.5 * (z / bv.K[0, 0]) * tan)
-            idx, u, v, z, c = idx[ok], u[ok], v[ok], z[ok], c[ok]
+            idx, u, v, z, c = visible(P, N, bv, depth, region, cos_min=cos_min, tol=tol)
             st.per_view.append(int(len(idx)))
             if not len(idx):
                 continue
             both = _bilinear(_both(bv), u - 0.5, v - 0.5)
-            srgb[j, idx], lin[j, idx] = both[:, :3], both[:, 3:]
-            wts[j, idx] = c * c / (z * z)
-        color, seen, rejected = _blend(srgb, lin, wts, outlier)
+            ids.append(idx)
+            srgb.append(both[:, :3])
+            lin.append(both[:, 3:])
+            wts.append(c * c / (z * z))
+        if ids:
+            color, seen, rejected = _blend(np.concatenate(ids), np.concatenate(srgb), np.concatenate(lin),
+                                           np.concatenate(wts), len(pix), outlier)
+        else:
+            color, seen, rejected = None, np.zeros(len(pix), bool), 0
         st.seen, st.rejected = int(seen.sum()), int(rejected)
         if not seen.any():
             textures[n] = _flat(flat, S)
@@ -291,26 +329,39 @@ def _both(bv: BakeView) -> np.ndarray:
     return both
 
 
-def _blend(srgb: np.ndarray, lin: np.ndarray, wts: np.ndarray, outlier: float):
-    """Robust per-texel blend of (V, T, 3) samples (sRGB and linear) with weights (V, T)
-    (0 = not seen). Returns linear colours (T, 3), the seen mask (T,) and how many samples were
-    dropped."""
-    seen = (wts > 0).any(0)
-    color = np.zeros((wts.shape[1], 3), np.float32)
-    ids = np.nonzero(seen)[0]
-    srgb, lin, wts = srgb[:, ids], lin[:, ids], wts[:, ids]
-    lum = srgb @ np.array([0.2126, 0.7152, 0.0722], np.float32)
-    # weighted median of luminance: sort each texel's samples (unseen ones last, weight 0)
-    order = np.argsort(np.where(wts > 0, lum, np.inf), axis=0)
-    cum = np.cumsum(np.take_along_axis(wts, order, 0), 0)
-    k = np.argmax(cum >= 0.5 * cum[-1:], axis=0)
-    cols = np.arange(len(ids))
-    ref = srgb[order[k, cols], cols]
-    dev = np.abs(srgb - ref[None]).max(2)
-    w = np.where(dev <= outlier, wts, 0)
-    rejected = int(((wts > 0) & (w == 0)).sum())
-    color[ids] = np.einsum("vt,vtc->tc", w, lin) / np.maximum(w.sum(0)[:, None], 1e-30)
-    return color, seen, rejected
+def _blend(ids, srgb, lin, wts, n: int, outlier: float):
+    """Robust per-texel blend of samples: texel index ``ids`` (M,), colour in sRGB and linear RGB
+    (M, 3), weight (M,) > 0, for ``n`` texels. The reference of a texel is its sample whose
+    luminance is the weighted median; samples more than ``outlier`` from it (sRGB, any channel) are
+    dropped and the rest averaged in linear RGB. Returns linear colours (n, 3), the seen mask (n,) and
+    how many samples were dropped."""
+    order = np.argsort(ids, kind="stable")        # by texel (the views' runs are sorted already)
+    ids, srgb, lin, wts = ids[order], srgb[order], lin[order], wts[order]
+    count = np.bincount(ids, minlength=n)
+    seen = count > 0
+    start = np.cumsum(count) - count
+    # each seen texel's samples side by side (row = texel, at most one column per view), sorted by
+    # luminance; the weighted median is the first whose cumulative weight reaches half the total
+    rows = np.cumsum(seen)[ids] - 1
+    cols = np.arange(len(ids)) - start[ids]
+    V = int(count.max())
+    L = np.full((int(seen.sum()), V), np.inf, np.float32)
+    L[rows, cols] = srgb @ np.array([0.2126, 0.7152, 0.0722], np.float32)
+    Wd = np.zeros(L.shape, np.float32)
+    Wd[rows, cols] = wts
+    rank = np.argsort(L, axis=1)
+    cum = np.cumsum(np.take_along_axis(Wd, rank, 1), 1)
+    k = np.argmax(cum >= 0.5 * cum[:, -1:], axis=1)
+    med = np.zeros(n, np.int64)
+    med[seen] = start[seen] + rank[np.arange(len(k)), k]
+    ref = srgb[med[ids]]
+    d = np.abs(srgb - ref)
+    keep = (d[:, 0] <= outlier) & (d[:, 1] <= outlier) & (d[:, 2] <= outlier)
+    w = np.where(keep, wts, 0).astype(np.float64)
+    wsum = np.bincount(ids, w, minlength=n)
+    color = np.stack([np.bincount(ids, w * lin[:, c], minlength=n) for c in range(3)], 1)
+    color = (color / np.maximum(wsum, 1e-300)[:, None]).astype(np.float32)
+    return color, seen, int((~keep).sum())
 
 
 def load_image(path) -> np.ndarray:
@@ -334,7 +385,7 @@ def texture_result(result, size: int = 1024, masks: dict | None = None, padding:
     import copy
     import time
 
-    from hoi_core.texture.atlas import unwrap
+    from hoi_core.texture.atlas import unwrap, unwrap_hand
 
     t0 = time.perf_counter()
     out = copy.copy(result)
@@ -353,7 +404,7 @@ def texture_result(result, size: int = 1024, masks: dict | None = None, padding:
     if not views:
         raise InputError("the result has no view images to bake textures from")
     t1 = time.perf_counter()
-    parts_h = {p: unwrap(getattr(result, p), size, padding) for p in names}
+    parts_h = {p: (unwrap_hand if p == "hand" else unwrap)(getattr(result, p), size, padding) for p in names}
     t2 = time.perf_counter()
     parts_w = {p: m.transformed(result.wTh) for p, m in parts_h.items()}
     tex, stats = bake(parts_w, views, size, **kw)
