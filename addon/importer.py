@@ -5,6 +5,11 @@ everything into a new collection; on any exception every data-block it created i
 so a failed import leaves the file as it was. Units are metres; everything is placed in the world
 frame (the meshes' ``*_w`` form; per-view reconstructions, stored in the hand frame, get ``wTh``
 as their object matrix).
+
+Version-2 parts with ``uv`` are built from the *welded* mesh (``Mesh.welded``: one vertex per
+index of the unsplit mesh, so the hand stays one connected surface that the model rig can skin)
+with the UVs per face corner in the UV map ``UVMap``; a part with a texture gets an Image Texture
+node (the PNG inside the result folder, referenced, sRGB) feeding the Principled BSDF's Base Color.
 """
 from __future__ import annotations
 
@@ -19,6 +24,7 @@ from . import camera, core, rig
 SKIN = (0.80, 0.52, 0.40)
 OBJECT = (0.35, 0.55, 0.80)
 PER_VIEW_ALPHA = 0.35
+UV_LAYER = "UVMap"
 
 
 class _Created:
@@ -47,8 +53,11 @@ _COLLECTION_OF = {
 }
 
 
-def mesh_data(name: str, vertices, faces, colors=None, created: _Created | None = None) -> bpy.types.Mesh:
-    """A Blender mesh from numpy arrays (foreach_set; vertex colours as a POINT byte attribute)."""
+def mesh_data(name: str, vertices, faces, colors=None, created: _Created | None = None,
+              loop_uv=None) -> bpy.types.Mesh:
+    """A Blender mesh from numpy arrays (foreach_set; vertex colours as a POINT byte attribute).
+    ``loop_uv`` (3F,2) (optional): the UV of each face corner, face by face, as the UV map
+    ``UVMap`` (loop ``3 f + c`` is corner ``c`` of face ``f``)."""
     v = np.asarray(vertices, dtype=np.float32).reshape(-1, 3)
     f = np.asarray(faces, dtype=np.int32).reshape(-1, 3)
     me = bpy.data.meshes.new(name)
@@ -63,6 +72,13 @@ def mesh_data(name: str, vertices, faces, colors=None, created: _Created | None 
     me.update(calc_edges=True)
     if len(f):
         me.shade_smooth()
+    if loop_uv is not None:
+        uv = np.asarray(loop_uv, dtype=np.float32).reshape(-1, 2)
+        if len(uv) != 3 * len(f):
+            raise ValueError(f"{name}: {len(uv)} loop UVs for {len(f)} triangles")
+        layer = me.uv_layers.new(name=UV_LAYER)
+        layer.data.foreach_set("uv", uv.ravel())
+        me.uv_layers.active = layer
     if colors is not None:
         c = np.asarray(colors, dtype=np.float32) / 255.0
         if c.shape[1] == 3:
@@ -73,9 +89,48 @@ def mesh_data(name: str, vertices, faces, colors=None, created: _Created | None 
     return me
 
 
+def blender_arrays(m):
+    """``(vertices, faces, colors, loop_uv)`` to build a result mesh in Blender: as stored when it
+    has no ``uv``; else welded at its UV seams (``Mesh.welded``) with the UVs per face corner
+    (corner ``c`` of face ``f`` gets ``uv[faces[f, c]]`` of the split mesh; the welded faces are
+    ``vmap[faces]``, in the same order)."""
+    if m.uv is None:
+        return m.vertices, m.faces, m.colors, None
+    loop_uv = m.uv[m.faces].reshape(-1, 2)
+    w = m.welded()
+    return w.vertices, w.faces, w.colors, loop_uv
+
+
+def texture_image(name: str, texture, created: _Created) -> bpy.types.Image:
+    """A part's colour texture as an image data-block named ``name``: a PNG path is loaded and
+    referenced (an image already loaded from that file is reused); an (H,W,3|4) uint8 array (an
+    unwritten Result; row 0 = top) becomes a packed image. Colour space sRGB."""
+    if isinstance(texture, np.ndarray):
+        a = np.asarray(texture, dtype=np.uint8)
+        h, w, c = a.shape
+        img = created.add(bpy.data.images.new(name, w, h, alpha=c == 4))
+        px = a[::-1].astype(np.float32) / 255.0  # Blender's pixel rows go bottom-up
+        if c == 3:
+            px = np.concatenate([px, np.ones((h, w, 1), np.float32)], axis=2)
+        img.pixels.foreach_set(px.ravel())
+        img.pack()
+    else:
+        before = set(bpy.data.images)
+        img = bpy.data.images.load(os.path.abspath(str(texture)), check_existing=True)
+        if img not in before:
+            created.add(img)
+            img.name = name
+    img.colorspace_settings.name = "sRGB"
+    return img
+
+
 def make_material(name: str, spec: dict | None, default_color, use_vertex_colors: bool,
-                  created: _Created, alpha: float = 1.0) -> bpy.types.Material:
-    """A Principled BSDF material (base colour linear RGB), vertex colours wired in if asked."""
+                  created: _Created, alpha: float = 1.0, image: bpy.types.Image | None = None) -> bpy.types.Material:
+    """A Principled BSDF material (base colour linear RGB), vertex colours wired in if asked.
+
+    With ``image`` (a colour texture) the Base Color comes from an Image Texture node reading it
+    through the UV map ``UVMap`` instead (the node is the active one, so Solid mode's *Texture*
+    colour and Texture Paint show it); roughness and metallic still come from ``spec``."""
     spec = spec or {}
     mat = created.add(bpy.data.materials.new(name))
     if mat.node_tree is None:  # Blender < 5.0 creates the node tree on demand
@@ -89,7 +144,20 @@ def make_material(name: str, spec: dict | None, default_color, use_vertex_colors
     mat.diffuse_color = (*color, alpha)  # solid-mode viewport colour
     if alpha < 1.0:
         bsdf.inputs["Alpha"].default_value = alpha
-    if use_vertex_colors:
+    if image is not None:
+        tex = nt.nodes.new("ShaderNodeTexImage")
+        tex.name = tex.label = "Base Color Texture"
+        tex.image = image
+        tex.interpolation = "Linear"
+        tex.extension = "EXTEND"  # an atlas: no wrap-around at the texture's borders
+        tex.location = (bsdf.location.x - 320, bsdf.location.y)
+        uvn = nt.nodes.new("ShaderNodeUVMap")
+        uvn.uv_map = UV_LAYER
+        uvn.location = (tex.location.x - 220, tex.location.y - 120)
+        nt.links.new(uvn.outputs["UV"], tex.inputs["Vector"])
+        nt.links.new(tex.outputs["Color"], bsdf.inputs["Base Color"])
+        nt.nodes.active = tex
+    elif use_vertex_colors:
         node = nt.nodes.new("ShaderNodeVertexColor")
         node.layer_name = "Col"
         node.location = (bsdf.location.x - 300, bsdf.location.y)
@@ -118,7 +186,7 @@ def _can_use_model_rig(res) -> str | None:
         v, _ = rig.model_posed(res.side, p["global_orient"], p["hand_pose"], p["betas"], p["transl"])
     except Exception as e:  # a broken model must not break the import: fall back to joints
         return f"hand model failed ({type(e).__name__}: {e})"
-    mw = res.mesh_w("hand").vertices
+    mw = res.mesh_w("hand").welded().vertices  # the model's topology: seams (uv) welded again
     if v.shape != mw.shape:
         return f"stored hand mesh has {len(mw)} vertices, the model {len(v)}"
     dev = float(np.abs(v - mw).max())
@@ -156,28 +224,36 @@ def import_result(path, context=None, *, set_resolution: bool = True, rig_hand: 
         coll["hoi_source"] = str(res.source.get("kind", ""))
         wTh = mathutils.Matrix(res.wTh.tolist())
 
-        def mesh_obj(name, vertices, faces, colors=None, part=None, material=None):
-            me = mesh_data(name, vertices, faces, colors, created)
+        def mesh_obj(name, vertices, faces, colors=None, part=None, material=None, loop_uv=None):
+            me = mesh_data(name, vertices, faces, colors, created, loop_uv)
             if material is not None:
                 me.materials.append(material)
             return _object(name, me, coll, created, part)
 
+        def part_material(part, spec, default_color, mesh):
+            tex = getattr(res, f"{part}_texture", None)
+            image = None if tex is None else texture_image(f"{res.id} {part} texture", tex, created)
+            return make_material(f"{res.id} {part}", spec, default_color, mesh.colors is not None, created,
+                                 image=image)
+
         if res.hand is not None:
-            hmat = make_material(f"{res.id} hand", res.hand_material, SKIN, res.hand.colors is not None, created)
+            hmat = part_material("hand", res.hand_material, SKIN, res.hand)
+            hv, hf, hcol, huv = blender_arrays(res.mesh_w("hand"))
             reason = _can_use_model_rig(res) if rig_hand else "rig disabled"
             if reason is None:
                 p = res.hand_params
 
                 def factory(name, v, f):
-                    return mesh_obj(name, v, f, res.hand.colors, "hand", hmat)
+                    # with uv the welded faces index the model's vertices (checked by
+                    # _can_use_model_rig) and match the loop UVs face by face
+                    return mesh_obj(name, v, f if huv is None else hf, hcol, "hand", hmat, huv)
 
                 arm, hobj = rig.hand_from_model(context, coll, factory, "hand", res.side,
                                                 p["global_orient"], p["hand_pose"], p["betas"], p["transl"],
                                                 track=created.add)
                 messages.append("hand rigged with the built-in model's weights")
             else:
-                mw = res.mesh_w("hand")
-                hobj = mesh_obj("hand", mw.vertices, mw.faces, mw.colors, "hand", hmat)
+                hobj = mesh_obj("hand", hv, hf, hcol, "hand", hmat, huv)
                 if rig_hand and res.joints_w is not None:
                     rig.rig_from_joints(context, coll, hobj, "hand rig", res.joints_w, track=created.add)
                     messages.append(f"hand rigged from the stored joints ({reason})")
@@ -186,9 +262,9 @@ def import_result(path, context=None, *, set_resolution: bool = True, rig_hand: 
                                     if rig_hand else "hand imported without a rig")
             hobj["hoi_side"] = res.side
         if res.object is not None:
-            omat = make_material(f"{res.id} object", res.object_material, OBJECT, res.object.colors is not None, created)
-            mw = res.mesh_w("object")
-            oobj = mesh_obj("object", mw.vertices, mw.faces, mw.colors, "object", omat)
+            omat = part_material("object", res.object_material, OBJECT, res.object)
+            ov, of, ocol, ouv = blender_arrays(res.mesh_w("object"))
+            oobj = mesh_obj("object", ov, of, ocol, "object", omat, ouv)
             if res.object_category:
                 oobj["hoi_category"] = res.object_category
             if res.object_id:
@@ -236,7 +312,8 @@ def import_result(path, context=None, *, set_resolution: bool = True, rig_hand: 
                         mats[part] = make_material(f"{res.id} per-view {part}", None,
                                                    SKIN if part == "hand" else OBJECT, False, created,
                                                    alpha=PER_VIEW_ALPHA)
-                    me = mesh_data(f"{part} (view {pv.view})", m.vertices, m.faces, m.colors, created)
+                    pv_v, pv_f, pv_c, pv_uv = blender_arrays(m)
+                    me = mesh_data(f"{part} (view {pv.view})", pv_v, pv_f, pv_c, created, pv_uv)
                     me.materials.append(mats[part])
                     o = _object(f"{part} (view {pv.view})", me, pcoll, created, part)
                     o.matrix_basis = wTh  # persisted (matrix_world is derived)
