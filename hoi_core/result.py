@@ -596,6 +596,16 @@ def _resolve(folder: Path, rel, where: str) -> Path:
     return full
 
 
+def _existing_file(folder: Path, rel, where: str, what: str) -> Path | None:
+    """``rel`` (None, or a path inside ``folder``) resolved, and required to be a file."""
+    if rel is None:
+        return None
+    p = _resolve(folder, rel, where)
+    if not p.is_file():
+        raise _err(where, f"{what} file {p} does not exist")
+    return p
+
+
 def _get(d: dict, key: str, where: str):
     if key not in d:
         raise _err(f"{where}.{key}" if where else key, "missing")
@@ -648,12 +658,7 @@ def _from_doc(doc, folder: Path) -> Result:
                 raise _err(f"{part}.mesh_w", f"its {k} differs from mesh_h's")
         if version == 1 and (mh.uv is not None or mh.vmap is not None or d.get("texture") is not None):
             raise _err(part, "uv, vmap and texture need version 2")
-        tex = d.get("texture")
-        if tex is not None:
-            tex = _resolve(folder, tex, f"{part}.texture")
-            if not tex.is_file():
-                raise _err(f"{part}.texture", f"texture file {tex} does not exist")
-        kw[f"{part}_texture"] = tex
+        kw[f"{part}_texture"] = _existing_file(folder, d.get("texture"), f"{part}.texture", "texture")
         kw[part] = mh
         if part == "hand":
             kw["side"] = d.get("side", "right")
@@ -677,11 +682,7 @@ def _from_doc(doc, folder: Path) -> Result:
         w = f"views[{i}]"
         if not isinstance(v, dict):
             raise _err(w, "expected an object")
-        image = v.get("image")
-        if image is not None:
-            image = _resolve(folder, image, f"{w}.image")
-            if not image.is_file():
-                raise _err(f"{w}.image", f"image file {image} does not exist")
+        image = _existing_file(folder, v.get("image"), f"{w}.image", "image")
         kw["views"].append(View(
             name=_get(v, "name", w), width=_get(v, "width", w), height=_get(v, "height", w),
             K=_finite_array(_get(v, "K", w), (3, 3), f"{w}.K"),

@@ -22,6 +22,8 @@ texels, averaged down and interpolated back up). A part no view saw at all takes
 """
 from __future__ import annotations
 
+import os
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -234,11 +236,12 @@ def visible(P: np.ndarray, N: np.ndarray, bv: BakeView, depth: np.ndarray, regio
 
 
 def bake(parts: dict, views: list, size: int = 1024, *, cos_min: float = 0.2, tol: float = 0.002,
-         erode: int = 1, outlier: float = 0.15, flat=FLAT_SRGB):
+         erode: int = 1, outlier: float = 0.15, flat=FLAT_SRGB, workers: int | None = None):
     """Bake a texture per part.
 
     ``parts``: name -> world-frame :class:`Mesh` with ``uv`` (and ``vmap``, so normals are smooth
     across seams); every part occludes every other. ``views``: :class:`BakeView` list.
+    ``workers``: threads, one part each (default: one per part, up to the CPUs this process may use).
     Returns ``({name: (size, size, 3) uint8 sRGB}, {name: BakeStats})``; texture row 0 is v = 1.
     """
     S = int(size)
@@ -261,15 +264,15 @@ def bake(parts: dict, views: list, size: int = 1024, *, cos_min: float = 0.2, to
         own = np.where(tri >= 0, owner[np.maximum(tri, 0)], -1)
         buffers.append((depth, own))
 
-    textures, stats = {}, {}
-    for k, n in enumerate(names):
+    for bv in views:
+        _both(bv)                     # the views' sRGB + linear images, once, before the threads share them
+
+    def one(k, n):
         m = parts[n]
         pix, P, N = texel_surface(m, S)
         st = BakeStats(texels=len(pix))
-        stats[n] = st
         if not len(pix):
-            textures[n] = _flat(flat, S)
-            continue
+            return _flat(flat, S), st
         ids, srgb, lin, wts = [], [], [], []     # one entry per (texel, view that sees it)
         for bv, (depth, own) in zip(views, buffers):
             region = _erode(own == k, erode)
@@ -284,21 +287,27 @@ def bake(parts: dict, views: list, size: int = 1024, *, cos_min: float = 0.2, to
             srgb.append(both[:, :3])
             lin.append(both[:, 3:])
             wts.append(c * c / (z * z))
-        if ids:
-            color, seen, rejected = _blend(np.concatenate(ids), np.concatenate(srgb), np.concatenate(lin),
-                                           np.concatenate(wts), len(pix), outlier)
-        else:
-            color, seen, rejected = None, np.zeros(len(pix), bool), 0
+        if not ids:
+            return _flat(flat, S), st
+        color, seen, rejected = _blend(np.concatenate(ids), np.concatenate(srgb), np.concatenate(lin),
+                                       np.concatenate(wts), len(pix), outlier)
         st.seen, st.rejected = int(seen.sum()), int(rejected)
-        if not seen.any():
-            textures[n] = _flat(flat, S)
-            continue
         img = np.zeros((S * S, 3), np.float32)
         known = np.zeros(S * S, bool)
         img[pix[seen]] = color[seen]
         known[pix[seen]] = True
         img = push_pull(img.reshape(S, S, 3), known.reshape(S, S))
-        textures[n] = linear_to_srgb_u8(img)
+        return linear_to_srgb_u8(img), st
+
+    # the parts bake in parallel threads (numpy releases the GIL in its array loops)
+    workers = max(1, min(len(names), int(workers or len(os.sched_getaffinity(0)))))
+    if workers == 1:
+        done = [one(k, n) for k, n in enumerate(names)]
+    else:
+        with ThreadPoolExecutor(workers) as pool:
+            done = list(pool.map(one, range(len(names)), names))
+    textures = {n: d[0] for n, d in zip(names, done)}
+    stats = {n: d[1] for n, d in zip(names, done)}
     return textures, stats
 
 

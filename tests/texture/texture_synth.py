@@ -53,19 +53,9 @@ def pattern(p) -> np.ndarray:
 
 def look_at(eye, target=(0, 0, 0), up=(0, 0, 1)) -> np.ndarray:
     """OpenCV cTw of a camera at ``eye`` looking at ``target`` (x right, y down, z forward)."""
-    eye, target, up = (np.asarray(x, float) for x in (eye, target, up))
-    z = target - eye
-    z /= np.linalg.norm(z)
-    x = np.cross(z, up)
-    if np.linalg.norm(x) < 1e-6:
-        x = np.cross(z, [0, 1, 0])
-    x /= np.linalg.norm(x)
-    y = np.cross(z, x)
-    R = np.stack([x, y, z])
-    T = np.eye(4)
-    T[:3, :3] = R
-    T[:3, 3] = -R @ eye
-    return T
+    from hoi_core.scene.spec import look_at_cTw
+
+    return np.asarray(look_at_cTw([float(x) for x in eye], [float(x) for x in target], [float(x) for x in up]))
 
 
 def intrinsics(W=128, H=128, f=160.0) -> np.ndarray:
