@@ -157,3 +157,37 @@ def test_eval_multiview_oracle_2d_reaches_the_geometric_bound(rendered, tmp_path
     assert main(["eval", "multiview", "--dataset", str(ds), "--split", "all", "--views", "9",
                  "--out", str(tmp_path / "e2")]) == 2
     assert "the frames have only 8 views" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_reconstruct_with_texture_from_images_alone(rendered, tmp_path):
+    """`hoi reconstruct --texture`: both parts unwrapped and baked from the capture's own images, the
+    segmenter's masks narrowing the views; readable, exportable, and coloured like the capture."""
+    from PIL import Image
+
+    from hoi_core.result import read_result
+    from hoi_core.texture.export import read_glb
+
+    out = tmp_path / "tex"
+    assert main(["reconstruct", str(rendered["capture"]), "--texture", "--texture-size", "256", "--out", str(out)]) == 0
+    res = read_result(out)
+    for part in ("hand", "object"):
+        m = getattr(res, part)
+        assert m.uv is not None and m.vmap is not None
+        tex = np.asarray(Image.open(getattr(res, f"{part}_texture")).convert("RGB"), float) / 255
+        assert tex.shape == (256, 256, 3) and tex.std() > 0.01, part          # not a flat fill
+        # measured on this frame: hand 6 % of texels seen (its fit is ~10 cm off with the shipped
+        # 2D networks, and the segmenter's masks keep only the pixels where it overlaps the hand)
+        assert res.source[f"texture_{part}_seen"] > 0.02, res.source
+    assert {"texture_unwrap_s", "texture_bake_s"} <= set(res.timings)
+    # the object's texture is the colour of the object in the capture (mean over its pixels, GT mask)
+    from hoi_core.data.reader import Frame
+
+    fr = Frame(str(rendered["root"] / "ds"), "000000")
+    oid = next(i["id"] for i in fr.instances if i["name"] == "object")
+    pix = np.concatenate([v.rgb[v.instance == oid].reshape(-1, 3) for v in fr.views]).astype(float)
+    pix = pix / 255 if pix.max() > 1.5 else pix
+    obj = np.asarray(Image.open(res.object_texture).convert("RGB"), float).reshape(-1, 3) / 255
+    assert np.abs(np.median(obj, 0) - np.median(pix, 0)).max() < 0.15
+    assert main(["result", "export", str(out), "--out", str(tmp_path / "s.glb")]) == 0
+    assert set(read_glb(tmp_path / "s.glb")) == {"hand", "object"}
