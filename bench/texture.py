@@ -125,7 +125,8 @@ def main(argv=None):
         for src in ("gt", "image-only"):
             r = from_frame(fr) if src == "gt" else reconstruct_image_only(fr)[0]
             t = time_texture(r, args.size, args.repeats)
-            rows.append((fr.name, src, len(r.hand.faces), len(r.object.faces), t))
+            nf = lambda m: len(m.faces) if m is not None else "none"
+            rows.append((fr.name, src, nf(r.hand), nf(r.object), t))
             print(f"  {fr.name} {src}: unwrap {t['unwrap_s']:.2f} s, bake {t['bake_s']:.2f} s", flush=True)
         vis.append((fr.name,) + visibility_vs_embree(from_frame(fr), args.size))
 
@@ -138,8 +139,9 @@ def main(argv=None):
         print(f"| {name} | {src} | {fh} | {fo} | {t['load_s']:.2f} | {t['unwrap_s']:.2f} | {t['bake_s']:.2f} | "
               f"{tot:.2f} | {'met' if tot <= GOAL_S else 'missed'} |")
     for src in ("gt", "image-only"):
-        tot = [t["unwrap_s"] + t["bake_s"] for _, s, _, _, t in rows if s == src]
-        print(f"| median | {src} | | | | | | {_med(tot):.2f} | {'met' if _med(tot) <= GOAL_S else 'missed'} |")
+        # frames where this geometry has both parts (an image-only object can be missing)
+        tot = [t["unwrap_s"] + t["bake_s"] for _, s, fh, fo, t in rows if s == src and "none" not in (fh, fo)]
+        print(f"| median, both parts | {src} | | | | | | {_med(tot):.2f} | {'met' if _med(tot) <= GOAL_S else 'missed'} |")
 
     print("\n### Object texel visibility: z-buffer (ours) vs Embree ray casting (trimesh), GT geometry, 8 views\n")
     print("| frame | texel·views | agreement | ours only | Embree only | ours s | Embree s | ratio |")

@@ -156,7 +156,22 @@ def push_pull(color: np.ndarray, known: np.ndarray) -> np.ndarray:
         return color
     if not known.any():
         raise InputError("push-pull needs at least one known texel")
-    levels = [(color * known[..., None], known.astype(np.float32))]
+    c, w = color * known[..., None], known.astype(np.float32)
+    if H % 2 or W % 2:
+        c = np.pad(c, ((0, H % 2), (0, W % 2), (0, 0)))
+        w = np.pad(w, ((0, H % 2), (0, W % 2)))
+    c1 = c.reshape(c.shape[0] // 2, 2, c.shape[1] // 2, 2, C).sum((1, 3))
+    w1 = w.reshape(w.shape[0] // 2, 2, w.shape[1] // 2, 2).sum((1, 3))
+    out = color.copy()
+    ys, xs = np.nonzero(~known)
+    out[ys, xs] = _fill_at(_pyramid_fill(c1, w1), ys, xs).astype(color.dtype)
+    return out
+
+
+def _pyramid_fill(c: np.ndarray, w: np.ndarray) -> np.ndarray:
+    """Push-pull from one level up: ``c`` (h, w, C) weighted colour sums and ``w`` (h, w) weights of a
+    level; returns its colour everywhere (averages where known, the coarser levels' fill elsewhere)."""
+    levels = [(c, w)]
     while max(levels[-1][1].shape) > 1:
         c, w = levels[-1]
         h, wd = c.shape[:2]
@@ -164,20 +179,21 @@ def push_pull(color: np.ndarray, known: np.ndarray) -> np.ndarray:
         if ph or pw:
             c = np.pad(c, ((0, ph), (0, pw), (0, 0)))
             w = np.pad(w, ((0, ph), (0, pw)))
-        c2 = c.reshape(c.shape[0] // 2, 2, c.shape[1] // 2, 2, C).sum((1, 3))
+        c2 = c.reshape(c.shape[0] // 2, 2, c.shape[1] // 2, 2, c.shape[2]).sum((1, 3))
         w2 = w.reshape(w.shape[0] // 2, 2, w.shape[1] // 2, 2).sum((1, 3))
         levels.append((c2, w2))
-    # the coarsest level: its average colour
     c, w = levels[-1]
     fill = np.where(w[..., None] > 0, c / np.maximum(w[..., None], 1e-12), 0)
-    for c, w in reversed(levels[1:-1]):
+    for c, w in reversed(levels[:-1]):
         h, wd = w.shape
         up = _upsample(fill, h, wd)
         a = np.minimum(w, 1)[..., None]
         fill = (c / np.maximum(w[..., None], 1e-12)) * a + up * (1 - a)
-    # full resolution: interpolate the half-resolution fill at the unknown texels only
-    out = color.copy()
-    ys, xs = np.nonzero(~known)
+    return fill
+
+
+def _fill_at(fill: np.ndarray, ys: np.ndarray, xs: np.ndarray) -> np.ndarray:
+    """The half-resolution ``fill`` interpolated bilinearly at full-resolution texels (ys, xs)."""
     hc, wc = fill.shape[:2]
 
     def taps(i, nc):
@@ -187,9 +203,8 @@ def push_pull(color: np.ndarray, known: np.ndarray) -> np.ndarray:
 
     y0, y1, ay = taps(ys, hc)
     x0, x1, ax = taps(xs, wc)
-    out[ys, xs] = ((fill[y0, x0] * (1 - ax) + fill[y0, x1] * ax) * (1 - ay)
-                   + (fill[y1, x0] * (1 - ax) + fill[y1, x1] * ax) * ay).astype(color.dtype)
-    return out
+    return ((fill[y0, x0] * (1 - ax) + fill[y0, x1] * ax) * (1 - ay)
+            + (fill[y1, x0] * (1 - ax) + fill[y1, x1] * ax) * ay)
 
 
 def _upsample(img: np.ndarray, h: int, w: int) -> np.ndarray:
@@ -292,12 +307,21 @@ def bake(parts: dict, views: list, size: int = 1024, *, cos_min: float = 0.2, to
         color, seen, rejected = _blend(np.concatenate(ids), np.concatenate(srgb), np.concatenate(lin),
                                        np.concatenate(wts), len(pix), outlier)
         st.seen, st.rejected = int(seen.sum()), int(rejected)
-        img = np.zeros((S * S, 3), np.float32)
+        # push-pull fill straight from the seen texels (their 2x2 block sums by bincount), written
+        # as sRGB bytes: seen texels keep their colour, the rest take the pyramid's
+        ps, cs = pix[seen], color[seen]
+        H1 = (S + 1) // 2
+        blk = (ps // S // 2) * H1 + (ps % S) // 2
+        c1 = np.stack([np.bincount(blk, cs[:, ch], H1 * H1) for ch in range(3)], 1).reshape(H1, H1, 3)
+        w1 = np.bincount(blk, minlength=H1 * H1).astype(np.float32).reshape(H1, H1)
+        tex = np.empty((S * S, 3), np.uint8)
         known = np.zeros(S * S, bool)
-        img[pix[seen]] = color[seen]
-        known[pix[seen]] = True
-        img = push_pull(img.reshape(S, S, 3), known.reshape(S, S))
-        return linear_to_srgb_u8(img), st
+        known[ps] = True
+        rest = np.nonzero(~known)[0]
+        tex[ps] = linear_to_srgb_u8(cs)
+        if len(rest):
+            tex[rest] = linear_to_srgb_u8(_fill_at(_pyramid_fill(c1.astype(np.float32), w1), rest // S, rest % S))
+        return tex.reshape(S, S, 3), st
 
     # the parts bake in parallel threads (numpy releases the GIL in its array loops)
     workers = max(1, min(len(names), int(workers or len(os.sched_getaffinity(0)))))
