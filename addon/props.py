@@ -68,6 +68,11 @@ class HOI_PG_reconstruct(bpy.types.PropertyGroup):
                           description="Comma-separated view indices to use")
     out_dir: StringProperty(name="Result folder", subtype="DIR_PATH",
                             description="Where to write the result (empty: a folder beside the frame)")
+    texture: BoolProperty(name="Bake Textures", default=False,
+                          description="UV-unwrap the hand and object and bake colour textures from the views "
+                                      "(hoi reconstruct --texture); imported as Image Texture materials")
+    texture_size: IntProperty(name="Texture Size", default=1024, min=64, max=8192,
+                              description="Texture width and height in texels")
 
 
 class HOI_PG_settings(bpy.types.PropertyGroup):

@@ -89,6 +89,9 @@ class HOI_PT_reconstruct(_HOIPanel, bpy.types.Panel):
             layout.prop(s, "frame_dir")
             layout.prop(s, "views")
         layout.prop(s, "out_dir")
+        layout.prop(s, "texture")
+        if s.texture:
+            layout.prop(s, "texture_size")
         layout.operator("hoi.reconstruct", icon="MESH_MONKEY")
 
 

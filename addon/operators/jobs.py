@@ -352,8 +352,10 @@ def start_reconstruct(context) -> JobRun:
     made_parent = not os.path.isdir(parent)
     try:
         os.makedirs(parent, exist_ok=True)
+        texture = ["--texture", "--texture-size", str(int(s.texture_size))] if s.texture else []
         job = process.BackgroundJob([py, "-m", "hoi_core", "reconstruct", frame, "--views", views,
-                                     "--method", "svho", "--wrist", "gt", "--checkpoint", ckpt, "--out", out])
+                                     "--method", "svho", "--wrist", "gt", "--checkpoint", ckpt, "--out", out,
+                                     *texture])
     except BaseException:
         for t in temp:
             shutil.rmtree(t, ignore_errors=True)

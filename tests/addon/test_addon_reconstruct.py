@@ -224,3 +224,35 @@ def test_armature_wrist_frame(registered, tmp_path):
     bpy.context.view_layer.objects.active = hand
     obj, wTh, side = registered.scene_frame.wrist_source(bpy.context)
     assert obj == arm and side == "right" and np.abs(wTh - np.array(turn) @ want).max() < 1e-5
+
+
+def test_reconstruct_with_textures(registered, svho_model, tmp_path):
+    """Bake Textures on: the job runs `hoi reconstruct --texture --texture-size N` and the imported
+    hand and object carry their UV maps and an Image Texture feeding the Principled Base Color."""
+    import bpy
+
+    from hoi_core import result as R
+
+    frame = svho_model["dataset"] / "frames" / "000000"
+    s = bpy.context.scene.hoi.reconstruct
+    s.source, s.checkpoint, s.frame_dir, s.views = "FRAME", str(svho_model["checkpoint"]), str(frame), "0,1"
+    s.out_dir = str(tmp_path / "rec_tex")
+    s.texture, s.texture_size = True, 128
+    try:
+        assert bpy.ops.hoi.reconstruct() == {"FINISHED"}
+    finally:
+        s.texture = False
+    res = R.read_result(tmp_path / "rec_tex")
+    coll = bpy.data.collections[f"HOI {res.id}"]
+    objs = {o.name: o for o in _objects(coll)}
+    for part in ("hand", "object"):
+        tex = getattr(res, f"{part}_texture")
+        assert tex is not None and tex.is_file() and getattr(res, part).uv is not None
+        o = objs[part]
+        assert o.data.uv_layers.active is not None
+        nt = o.active_material.node_tree
+        bsdf = next(n for n in nt.nodes if n.type == "BSDF_PRINCIPLED")
+        link = bsdf.inputs["Base Color"].links[0]
+        assert link.from_node.type == "TEX_IMAGE"
+        assert tuple(link.from_node.image.size) == (128, 128)
+        assert os.path.samefile(bpy.path.abspath(link.from_node.image.filepath), tex)
