@@ -6,6 +6,18 @@ from pathlib import Path
 
 import numpy as np
 
+
+def evaluated_world_vertices(bpy, obj):
+    """World-frame vertices of ``obj`` after its modifiers and armature (the evaluated mesh)."""
+    ev = obj.evaluated_get(bpy.context.evaluated_depsgraph_get())
+    me = ev.to_mesh()
+    v = np.empty(len(me.vertices) * 3)
+    me.vertices.foreach_get("co", v)
+    M = np.array(ev.matrix_world)
+    ev.to_mesh_clear()
+    return v.reshape(-1, 3) @ M[:3, :3].T + M[:3, 3]
+
+
 def look_at(eye, target, up=(0.0, 0.0, 1.0)):
     """cTw of an OpenCV camera at ``eye`` looking at ``target`` (y down)."""
     eye, target, up = (np.asarray(x, float) for x in (eye, target, up))

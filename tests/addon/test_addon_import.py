@@ -7,18 +7,7 @@ import json
 import numpy as np
 import pytest
 
-from addon_fixtures import make_frame, make_result
-
-
-def _evaluated_world_vertices(bpy, obj):
-    dg = bpy.context.evaluated_depsgraph_get()
-    ev = obj.evaluated_get(dg)
-    me = ev.to_mesh()
-    v = np.empty(len(me.vertices) * 3)
-    me.vertices.foreach_get("co", v)
-    M = np.array(ev.matrix_world)
-    ev.to_mesh_clear()
-    return v.reshape(-1, 3) @ M[:3, :3].T + M[:3, 3]
+from addon_fixtures import evaluated_world_vertices, make_frame, make_result
 
 
 def _scene_snapshot(bpy):
@@ -43,9 +32,9 @@ def _check_imported(bpy, coll, res):
     assert len(hand.data.polygons) == len(res.hand.faces)
     assert len(obj.data.vertices) == len(res.object.vertices)
     # units: metres, world frame; the skinned, posed hand equals the stored world mesh
-    hv = _evaluated_world_vertices(bpy, hand)
+    hv = evaluated_world_vertices(bpy, hand)
     assert np.abs(hv - res.mesh_w("hand").vertices).max() < 1e-4
-    ov = _evaluated_world_vertices(bpy, obj)
+    ov = evaluated_world_vertices(bpy, obj)
     assert np.abs(ov - res.mesh_w("object").vertices).max() < 1e-6
     # armature: MANO's 16 joint names, posed joints where the result says
     names = [b.name for b in arm.data.bones]
@@ -131,7 +120,7 @@ def test_repose_through_armature(registered, result_dir):
     p = res.hand_params
     v, _ = numpy_hand.forward_numpy(numpy_hand.builtin_arrays("right"), np.array(p["global_orient"]),
                                     poses.preset("fist", "right"), np.array(p["betas"]), np.array(p["transl"]))
-    assert np.abs(_evaluated_world_vertices(bpy, hand) - v).max() < 1e-4
+    assert np.abs(evaluated_world_vertices(bpy, hand) - v).max() < 1e-4
 
 
 def test_joints_rig_without_parameters(registered, tmp_path):
@@ -147,15 +136,15 @@ def test_joints_rig_without_parameters(registered, tmp_path):
     rig = __import__("hoi_toolkit").rig
     assert np.abs(rig.joint_positions(arm) - res.joints_w[list(rig.JOINT_TO_KEYPOINT)]).max() < 1e-6
     # rest pose = the stored shape; every vertex is weighted
-    assert np.abs(_evaluated_world_vertices(bpy, hand) - res.mesh_w("hand").vertices).max() < 1e-5
+    assert np.abs(evaluated_world_vertices(bpy, hand) - res.mesh_w("hand").vertices).max() < 1e-5
     assert all(len(v.groups) >= 1 for v in hand.data.vertices)
     # bending a finger moves its tip but not the wrist region
-    before = _evaluated_world_vertices(bpy, hand)
+    before = evaluated_world_vertices(bpy, hand)
     pb = arm.pose.bones["index1"]
     pb.rotation_mode = "XYZ"
     pb.rotation_euler = (0.0, 0.0, 0.8)
     bpy.context.view_layer.update()
-    moved = np.linalg.norm(_evaluated_world_vertices(bpy, hand) - before, axis=1)
+    moved = np.linalg.norm(evaluated_world_vertices(bpy, hand) - before, axis=1)
     tip = int(np.argmin(np.linalg.norm(res.mesh_w("hand").vertices - res.joints_w[8], axis=1)))
     wrist = int(np.argmin(np.linalg.norm(res.mesh_w("hand").vertices - res.joints_w[0], axis=1)))
     assert moved[tip] > 0.01 and moved[wrist] < 1e-6

@@ -9,9 +9,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from addon_fixtures import make_result
+from addon_fixtures import evaluated_world_vertices, make_result
 
-pytest.importorskip("xatlas")
 
 SIZE = 64
 
@@ -43,16 +42,6 @@ def _objects(coll):
     hand = next(o for o in coll.objects if o.type == "MESH" and o.get("hoi_part") == "hand")
     obj = next(o for o in coll.objects if o.type == "MESH" and o.get("hoi_part") == "object")
     return hand, obj
-
-
-def _evaluated_world_vertices(bpy, obj):
-    ev = obj.evaluated_get(bpy.context.evaluated_depsgraph_get())
-    me = ev.to_mesh()
-    v = np.empty(len(me.vertices) * 3)
-    me.vertices.foreach_get("co", v)
-    M = np.array(ev.matrix_world)
-    ev.to_mesh_clear()
-    return v.reshape(-1, 3) @ M[:3, :3].T + M[:3, 3]
 
 
 def _check_uv_mesh(obj, npz):
@@ -123,7 +112,7 @@ def test_textured_result_imports_uv_and_texture(registered, tmp_path):
     for part, o in (("hand", hand), ("object", obj)):
         _check_uv_mesh(o, out / "meshes" / f"{part}_w.npz")
         # world placement unchanged: the welded stored world mesh
-        np.testing.assert_allclose(_evaluated_world_vertices(bpy, o), res.mesh_w(part).welded().vertices,
+        np.testing.assert_allclose(evaluated_world_vertices(bpy, o), res.mesh_w(part).welded().vertices,
                                    atol=1e-4)
     _check_texture(bpy, hand, out / "textures" / "hand.png", _texture(1))
     _, obsdf, otex = _check_texture(bpy, obj, out / "textures" / "object.png", _texture(2))
@@ -157,13 +146,13 @@ def test_textured_hand_keeps_the_model_rig(registered, tmp_path):
     assert {vg.name for vg in hand.vertex_groups} == set(JOINT_NAMES)
     _check_uv_mesh(hand, out / "meshes" / "hand_w.npz")
     # the skinned, posed hand equals the stored (welded) world mesh
-    hv = _evaluated_world_vertices(bpy, hand)
+    hv = evaluated_world_vertices(bpy, hand)
     assert np.abs(hv - res.mesh_w("hand").welded().vertices).max() < 1e-4
     _check_texture(bpy, hand, out / "textures" / "hand.png", _texture(1))
     # re-posing through the armature moves the welded surface as one piece
     bpy.context.view_layer.objects.active = arm
     assert bpy.ops.hoi.pose_hand(pose="fist") == {"FINISHED"}
-    moved = _evaluated_world_vertices(bpy, hand)
+    moved = evaluated_world_vertices(bpy, hand)
     assert np.abs(moved - hv).max() > 0.01
 
 
@@ -177,7 +166,7 @@ def test_textured_hand_without_parameters_gets_the_joints_rig(registered, tmp_pa
     hand, _ = _objects(coll)
     _check_uv_mesh(hand, out / "meshes" / "hand_w.npz")
     assert all(len(v.groups) >= 1 for v in hand.data.vertices)
-    assert np.abs(_evaluated_world_vertices(bpy, hand) - res.mesh_w("hand").welded().vertices).max() < 1e-5
+    assert np.abs(evaluated_world_vertices(bpy, hand) - res.mesh_w("hand").welded().vertices).max() < 1e-5
 
 
 def test_textured_save_and_reload(registered, tmp_path):
@@ -252,3 +241,36 @@ def test_failure_midway_removes_the_texture_images(registered, tmp_path, monkeyp
     with pytest.raises(RuntimeError, match="camera failure"):
         bpy.ops.import_scene.hoi_result(filepath=str(out))
     assert (sorted(i.name for i in bpy.data.images), len(bpy.data.materials), len(bpy.data.meshes)) == before
+
+
+def test_glb_export_lands_in_blender_where_hoi_put_it(tmp_path):
+    """`hoi result export` → Blender's own glTF importer: each part comes in at its world-frame
+    vertices (the Y-up turn undone), with its UVs per corner and the texture feeding Base Color."""
+    import bpy
+
+    from hoi_core.texture.export import write_glb
+
+    _, res = make_textured(tmp_path, name="glb")
+    glb = tmp_path / "scene.glb"
+    write_glb(res, glb)
+    before = set(bpy.data.objects)
+    assert bpy.ops.import_scene.gltf(filepath=str(glb)) == {"FINISHED"}
+    new = {o.name: o for o in bpy.data.objects if o not in before}
+    try:
+        assert set(new) == {"hand", "object"}
+        for part, o in new.items():
+            m = res.mesh_w(part)
+            v = evaluated_world_vertices(bpy, o)
+            assert len(v) == len(m.vertices)
+            np.testing.assert_allclose(v, m.vertices, atol=1e-6)
+            loops = np.empty(len(o.data.loops), np.int64)
+            o.data.loops.foreach_get("vertex_index", loops)
+            uv = np.empty(2 * len(o.data.loops))
+            o.data.uv_layers.active.data.foreach_get("uv", uv)
+            np.testing.assert_allclose(uv.reshape(-1, 2), m.uv[loops], atol=1e-6)
+            bsdf = next(n for n in o.active_material.node_tree.nodes if n.type == "BSDF_PRINCIPLED")
+            img = bsdf.inputs["Base Color"].links[0].from_node.image
+            assert tuple(img.size) == (SIZE, SIZE)
+    finally:
+        for o in new.values():
+            bpy.data.objects.remove(o, do_unlink=True)
