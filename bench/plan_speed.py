@@ -117,7 +117,9 @@ def _render_seconds() -> float | None:
     p = ROOT / "data" / "estimate_cpu" / "index.jsonl"
     if not p.is_file():
         return None
-    s = [json.loads(line)["seconds"] for line in p.read_text().splitlines() if line.strip()]
+    from hoi_core.data import format as fmt
+
+    s = [e["seconds"] for e in fmt.read_index(p) if isinstance(e.get("seconds"), (int, float))]
     return statistics.median(s) if s else None
 
 

@@ -70,8 +70,9 @@ def frame_ids(root: Path) -> list[str]:
     idx = root / "index.jsonl"
     if not idx.is_file():
         raise SystemExit(f"{idx}: missing (is {root} a rendered dataset?)")
-    ids = [json.loads(line)["id"] for line in idx.read_text().splitlines() if line.strip()]
-    return sorted(set(ids))
+    from hoi_core.data import format as fmt
+
+    return sorted(e["id"] for e in fmt.read_index(idx))   # bad lines skipped with a warning
 
 
 def heldout_views(f_index: int, n_views: int, spec: str) -> list[int]:

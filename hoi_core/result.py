@@ -42,7 +42,7 @@ API: :class:`Result` (meshes held in the hand frame; :meth:`Result.mesh_w` gives
 :func:`write_result` (validates, writes to a temporary folder beside the target, then renames it
 into place), :func:`read_result` (validates everything, including that every ``*_w`` mesh equals
 ``wTh`` applied to its ``*_h`` mesh), :func:`from_frame` (a rendered dataset frame's ground truth
-as a Result), :func:`read_ply` (the small PLY reader ``from_frame`` uses).
+as a Result), :func:`read_ply` (``from_frame``'s PLY reader: :mod:`hoi_core.data.ply`, the project's one).
 """
 from __future__ import annotations
 
@@ -57,6 +57,7 @@ from pathlib import Path
 import numpy as np
 
 from . import __version__, atomic
+from .data import ply as _ply
 from .errors import InputError
 
 FORMAT = "hoi-result"
@@ -709,114 +710,15 @@ def _from_doc(doc, folder: Path) -> Result:
 # ----------------------------------------------------------------------------------------------
 # PLY (the dataset's meshes/*.ply) and a frame's ground truth as a Result
 
-_PLY_TYPES = {
-    "char": "i1", "int8": "i1", "uchar": "u1", "uint8": "u1", "short": "i2", "int16": "i2",
-    "ushort": "u2", "uint16": "u2", "int": "i4", "int32": "i4", "uint": "u4", "uint32": "u4",
-    "float": "f4", "float32": "f4", "double": "f8", "float64": "f8",
-}
-
-
 def read_ply(path) -> Mesh:
-    """Read a triangle mesh from an ASCII or binary PLY (vertex x/y/z, optional red/green/blue
-    [/alpha] uchar colours, faces as a ``vertex_indices``/``vertex_index`` list)."""
-    path = Path(path)
+    """A triangle mesh from a PLY file (the project's one reader, :func:`hoi_core.data.ply.read_ply`:
+    ASCII or binary, vertex x/y/z, optional red/green/blue[/alpha] colours, faces as a
+    ``vertex_indices``/``vertex_index`` list). Raises :class:`ResultError` naming the file."""
     try:
-        data = path.read_bytes()
-    except OSError as e:
-        raise ResultError(f"{path}: cannot read ({e})") from None
-    end = data.find(b"end_header")
-    if not data.startswith(b"ply") or end < 0:
-        raise ResultError(f"{path}: not a PLY file")
-    nl = data.find(b"\n", end)
-    header = data[:end].decode("ascii", "replace").splitlines()
-    body = data[nl + 1:]
-    fmt, elements = None, []
-    for line in header:
-        tok = line.split()
-        if not tok:
-            continue
-        if tok[0] == "format":
-            fmt = tok[1]
-        elif tok[0] == "element":
-            elements.append({"name": tok[1], "count": int(tok[2]), "props": []})
-        elif tok[0] == "property" and elements:
-            if tok[1] == "list":
-                elements[-1]["props"].append((tok[4], "list", _PLY_TYPES[tok[2]], _PLY_TYPES[tok[3]]))
-            else:
-                elements[-1]["props"].append((tok[2], _PLY_TYPES[tok[1]], None, None))
-    if fmt not in ("ascii", "binary_little_endian", "binary_big_endian"):
-        raise ResultError(f"{path}: unsupported PLY format {fmt!r}")
-    endian = ">" if fmt == "binary_big_endian" else "<"
-    verts = faces = colors = None
-    try:
-        if fmt == "ascii":
-            tokens = body.split()
-            pos = 0
-            for el in elements:
-                rows = []
-                for _ in range(el["count"]):
-                    row = {}
-                    for name, kind, ct, it in el["props"]:
-                        if kind == "list":
-                            n = int(tokens[pos]); pos += 1
-                            row[name] = [int(t) for t in tokens[pos:pos + n]]; pos += n
-                        else:
-                            row[name] = float(tokens[pos]); pos += 1
-                    rows.append(row)
-                el["rows"] = rows
-        else:
-            pos = 0
-            for el in elements:
-                if all(kind != "list" for _, kind, _, _ in el["props"]):
-                    dt = np.dtype([(name, endian + kind) for name, kind, _, _ in el["props"]])
-                    arr = np.frombuffer(body, dtype=dt, count=el["count"], offset=pos)
-                    pos += dt.itemsize * el["count"]
-                    el["array"] = arr
-                    continue
-                rows = []
-                for _ in range(el["count"]):
-                    row = {}
-                    for name, kind, ct, it in el["props"]:
-                        if kind == "list":
-                            cdt, idt = np.dtype(endian + ct), np.dtype(endian + it)
-                            n = int(np.frombuffer(body, cdt, 1, pos)[0]); pos += cdt.itemsize
-                            row[name] = np.frombuffer(body, idt, n, pos).tolist(); pos += idt.itemsize * n
-                        else:
-                            d = np.dtype(endian + kind)
-                            row[name] = float(np.frombuffer(body, d, 1, pos)[0]); pos += d.itemsize
-                    rows.append(row)
-                el["rows"] = rows
-        for el in elements:
-            names = [p[0] for p in el["props"]]
-            if el["name"] == "vertex":
-                if "array" in el:
-                    a = el["array"]
-                    col = lambda n: a[n].astype(np.float64)
-                else:
-                    col = lambda n: np.array([r[n] for r in el["rows"]], dtype=np.float64)
-                verts = np.stack([col("x"), col("y"), col("z")], axis=1) if el["count"] else np.zeros((0, 3))
-                cn = [c for c in ("red", "green", "blue", "alpha") if c in names]
-                if len(cn) >= 3 and el["count"]:
-                    colors = np.stack([col(c) for c in cn], axis=1)
-            elif el["name"] == "face":
-                key = "vertex_indices" if "vertex_indices" in names else "vertex_index"
-                polys = [r[key] for r in el.get("rows", [])] if "rows" in el else []
-                tris = []
-                for p in polys:
-                    for k in range(1, len(p) - 1):  # fan-triangulate polygons
-                        tris.append((p[0], p[k], p[k + 1]))
-                faces = np.array(tris, dtype=np.int64).reshape(-1, 3)
-    except (KeyError, IndexError, ValueError) as e:
-        raise ResultError(f"{path}: malformed PLY ({e})") from None
-    if verts is None:
-        raise ResultError(f"{path}: PLY has no vertex element")
-    if faces is None:
-        faces = np.zeros((0, 3), dtype=np.int64)
-    vprops = {p[0]: p[1] for e in elements if e["name"] == "vertex" for p in e["props"]}
-    if colors is not None and vprops.get("red") in ("f4", "f8"):
-        colors = colors * 255.0  # float colours in [0, 1]
-    m = Mesh(verts, faces, None if colors is None else np.clip(np.rint(colors), 0, 255).astype(np.uint8))
-    return _check_mesh(m, str(path))
+        m = _ply.read_ply(path)
+    except _ply.PlyError as e:
+        raise ResultError(str(e)) from None
+    return _check_mesh(Mesh(m.vertices, m.faces, m.colors), str(path))
 
 
 def _read_json(path: Path, what: str):
@@ -859,20 +761,33 @@ def from_frame(frame_dir) -> Result:
     if all(k in hand for k in PARAM_SIZES):
         params = {"model": hand.get("model", "builtin"), **{k: hand[k] for k in PARAM_SIZES}}
     obj = scene.get("object") or {}
+    if not isinstance(obj, dict):
+        raise InputError(f"{frame / 'scene.json'}: object: expected an object, got {type(obj).__name__}")
     views = []
     vdir = frame / "views"
     for d in sorted(vdir.iterdir()) if vdir.is_dir() else []:
         if not d.is_dir():
             continue
-        cam = _read_json(d / "camera.json", "the view's camera")
+        cpath = d / "camera.json"
+        cam = _read_json(cpath, "the view's camera")
+        if not isinstance(cam, dict):
+            raise InputError(f"{cpath}: expected a JSON object with K, cTw, width, height")
         try:
             K = _intrinsics(cam.get("K"), "K")
             cTw = _rigid(cam.get("cTw"), "cTw")
         except ResultError as e:
-            raise InputError(f"{d / 'camera.json'}: {e}") from None
+            raise InputError(f"{cpath}: {e}") from None
+        size = []
+        for key in ("width", "height"):
+            if key not in cam:
+                raise InputError(f"{cpath}: {key}: missing (the image size in pixels)")
+            x = cam[key]
+            if (isinstance(x, bool) or not isinstance(x, (int, float)) or not np.isfinite(x)
+                    or x != int(x) or x < 1):
+                raise InputError(f"{cpath}: {key}: expected a positive integer (pixels), got {x!r}")
+            size.append(int(x))
         image = d / "rgb.png"
-        views.append(View(d.name, int(cam["width"]), int(cam["height"]), K, cTw,
-                          image if image.is_file() else None))
+        views.append(View(d.name, size[0], size[1], K, cTw, image if image.is_file() else None))
     if not views:
         raise InputError(f"{vdir}: no views (expected views/00/camera.json, ...)")
     wTo = obj.get("wTo")

@@ -51,20 +51,9 @@ def load_plan(root: str) -> list[dict]:
 
 
 def read_index(root: str) -> list[dict]:
+    """The index entries (the readers' rule, ``fmt.read_index``: a bad line is logged and skipped)."""
     path = os.path.join(root, fmt.INDEX)
-    out = []
-    if not os.path.exists(path):
-        return out
-    with open(path, encoding="utf-8") as f:
-        for line in f:
-            line = line.strip()
-            if not line:
-                continue
-            try:
-                out.append(json.loads(line))
-            except json.JSONDecodeError:
-                continue  # a torn last line cannot happen with single writes, but never crash on it
-    return out
+    return fmt.read_index(path) if os.path.exists(path) else []
 
 
 def ensure_dataset_json(root: str) -> None:

@@ -77,10 +77,15 @@ def write_json(path: str, obj) -> None:
 
 
 def append_line(path: str, obj) -> None:
-    """Append one JSON line with a single write (atomic w.r.t. other appenders) and fsync."""
+    """Append one JSON line with a single write (atomic w.r.t. other appenders) and fsync. A file
+    whose last line was torn (a crash, a full disk) gets a newline first, so the torn line stays one
+    bad line (skipped by every reader) instead of swallowing this one."""
     line = (json.dumps(obj, sort_keys=True, allow_nan=False) + "\n").encode("utf-8")
-    fd = os.open(path, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o644)
+    fd = os.open(path, os.O_RDWR | os.O_APPEND | os.O_CREAT, 0o644)
     try:
+        end = os.lseek(fd, 0, os.SEEK_END)
+        if end > 0 and os.pread(fd, 1, end - 1) != b"\n":
+            line = b"\n" + line
         os.write(fd, line)
         os.fsync(fd)
     finally:

@@ -30,11 +30,14 @@ def run(args) -> int:
         raise InputError(str(problems[0]))
     for p in problems:
         print(p)
-    from hoi_core.data.reader import Dataset
+    from hoi_core.data import format as fmt
 
-    try:
-        n = f"{len(Dataset(args.dir))} frame(s)"
-    except InputError:
-        n = "unreadable"
+    # the frames a reader sees (its skipped index lines are reported above, so not logged again)
+    n = "unreadable"
+    if not any(p.code == "version" and p.where == fmt.DATASET_JSON for p in problems):
+        try:
+            n = f"{len(fmt.parse_index(os.path.join(args.dir, fmt.INDEX))[0])} frame(s)"
+        except InputError:
+            pass
     print(f"{args.dir}: {n}, {len(problems)} problem(s)" + ("" if problems else ": valid"))
     return 1 if problems else 0

@@ -5,21 +5,28 @@ Codes (stable; docs/dataset-format.md lists them):
 =========================  =================================================================
 ``not-a-dataset``          DIR has no dataset.json / index.jsonl, or dataset.json is wrong
 ``version``                dataset.json or annotations.json has an unknown format/version
-``bad-index``              a line of index.jsonl is not JSON or lacks an "id"
-``duplicate-frame``        an id appears twice in index.jsonl
+``bad-index``              a line of index.jsonl is not a JSON object with a plain string "id"
+                           (e.g. a torn last line); every reader skips such a line
+``duplicate-frame``        an id appears twice in index.jsonl (readers use the first line)
 ``missing-frame``          index.jsonl lists a frame whose folder is missing
 ``unindexed-frame``        a frame folder exists that index.jsonl does not list
 ``missing-file``           a file of the layout is missing
 ``bad-json``               a JSON file cannot be parsed or lacks a field
 ``bad-image``              an image or EXR cannot be read
 ``wrong-shape``            an array's shape or dtype differs from the camera / the format
-``nan``                    NaN or infinity in depth, normals, joints or cameras
+``nan``                    NaN or infinity in depth, normals, joints, cameras or mesh vertices
+``bad-mesh``               a meshes/*.ply cannot be parsed (truncated, unknown property type,
+                           non-integer count, not a PLY file) or has data after its last element
+``empty-mesh``             a meshes/*.ply has no vertices or no faces
+``bad-faces``              a meshes/*.ply has face indices outside its vertices
 ``bad-label``              mask values outside the label set
 ``depth-mask-mismatch``    depth > 0 exactly where mask > 0 does not hold, or depth < 0
 ``not-unit-normal``        foreground normals not unit length, or background normals not 0
 ``camera-inconsistent``    K malformed, cTw not rigid, camera.json differs from scene.json,
                            or joints2d differ from the projection of joints3d_world
 ``view-count``             number of view folders differs from the scene's cameras
+``missing-texture``        at least 1 % of a view's rgb.png pixels are exact magenta (255, 0, 255),
+                           the colour Cycles renders for an image texture it failed to load
 ``instance-mismatch``      (version 2) instance.png disagrees with mask.png's classes, an amodal
                            mask misses visible pixels of its instance, or the per-view instance
                            statistics in annotations.json disagree with the masks
@@ -34,6 +41,14 @@ from dataclasses import dataclass
 import numpy as np
 
 from hoi_core.data import format as fmt
+from hoi_core.data import ply
+from hoi_core.errors import InputError
+
+
+# Cycles renders an image texture it failed to load as this exact colour; a view with at least
+# this share of such pixels is reported as ``missing-texture``
+MISSING_TEXTURE_RGB = (255, 0, 255)
+MISSING_TEXTURE_SHARE = 0.01
 
 
 @dataclass(frozen=True)
@@ -117,6 +132,14 @@ def check_view(vdir, where, scene_cam, ann_view, joints_w, problems, normal_tol=
             arrays[key] = reader(p, key)
         except Exception as e:  # any unreadable file is reported, never crashes the checker
             problems.append(Problem("bad-image", where, f"{name}: {type(e).__name__}: {e}"))
+    rgb = arrays.get("rgb")
+    if rgb is not None and rgb.ndim == 3 and rgb.shape[2] == 3 and rgb.size:
+        share = float(np.all(rgb == MISSING_TEXTURE_RGB, axis=-1).mean())
+        if share >= MISSING_TEXTURE_SHARE:
+            problems.append(Problem("missing-texture", where,
+                                    f"{fmt.RGB_PNG}: {share:.1%} of the pixels are exact magenta (255, 0, 255), "
+                                    "the colour Cycles renders for an image texture it could not load "
+                                    "(check the pictures in the dataset's textures/ and the render log)"))
     if not cam_ok:
         return
     H, W = int(cam["height"]), int(cam["width"])
@@ -226,12 +249,31 @@ def check_instances(vdir, where, mask, shape, ann_view, instances, problems) -> 
                                     f"{name}: px_count_all {st.get('px_count_all')} but the amodal mask has {int(am.sum())}"))
 
 
+def check_mesh(path, name, where, problems) -> None:
+    """One ``meshes/*.ply``, read by the readers' PLY reader (:mod:`hoi_core.data.ply`): ``bad-mesh``
+    when it cannot be parsed or has data after its last element, then ``empty-mesh`` / ``nan`` /
+    ``bad-faces`` (:func:`ply.mesh_issues`)."""
+    try:
+        m = ply.read_ply(path, check=False)
+    except ply.PlyError as e:
+        problems.append(Problem("bad-mesh", where, f"{name}: {e.reason}"))
+        return
+    if m.trailing:
+        problems.append(Problem("bad-mesh", where, f"{name}: {m.trailing} after the last element (the header's "
+                                                   "counts do not describe the file: padded or overwritten?)"))
+    for code, msg in ply.mesh_issues(m.vertices, m.faces):
+        problems.append(Problem(code, where, f"{name}: {msg}"))
+
+
 def check_frame(root, fid, problems, version=fmt.VERSION) -> None:
     fdir = fmt.frame_dir(root, fid)
     where = f"frames/{fid}"
     for name in fmt.FRAME_FILES:
         if not os.path.isfile(os.path.join(fdir, name)):
             problems.append(Problem("missing-file", where, f"{name} is missing"))
+    for name in fmt.MESH_FILES:
+        if os.path.isfile(os.path.join(fdir, name)):
+            check_mesh(os.path.join(fdir, name), name, where, problems)
     scene = _json(os.path.join(fdir, fmt.SCENE_JSON), problems, where)
     ann = _json(os.path.join(fdir, fmt.ANNOTATIONS_JSON), problems, where)
     cams = scene.get("cameras") if isinstance(scene, dict) else None
@@ -276,6 +318,8 @@ def check_dataset(root, max_frames: int | None = None) -> list[Problem]:
     info = _json(os.path.join(root, fmt.DATASET_JSON), problems, ".")
     if info is None:
         return [Problem("not-a-dataset", root, "no readable dataset.json (render a planned job into it first)")]
+    if not isinstance(info, dict):
+        info = {}
     if info.get("format") != fmt.FORMAT or info.get("version") not in fmt.READ_VERSIONS:
         problems.append(Problem("version", "dataset.json",
                                 f"format {info.get('format')!r} version {info.get('version')!r}; this reader knows "
@@ -285,21 +329,13 @@ def check_dataset(root, max_frames: int | None = None) -> list[Problem]:
     ipath = os.path.join(root, fmt.INDEX)
     if not os.path.isfile(ipath):
         return problems + [Problem("not-a-dataset", root, "index.jsonl is missing (no frame complete)")]
-    ids = []
-    with open(ipath, encoding="utf-8") as f:
-        for n, line in enumerate(f, 1):
-            if not line.strip():
-                continue
-            try:
-                fid = json.loads(line)["id"]
-                assert isinstance(fid, str)
-            except (ValueError, KeyError, TypeError, AssertionError):
-                problems.append(Problem("bad-index", f"index.jsonl:{n}", "not a JSON object with a string id"))
-                continue
-            if fid in ids:
-                problems.append(Problem("duplicate-frame", f"index.jsonl:{n}", f"frame {fid} listed twice"))
-                continue
-            ids.append(fid)
+    try:
+        entries, issues = fmt.parse_index(ipath)     # the readers' rule: bad lines are skipped
+    except InputError as e:
+        return problems + [Problem("bad-index", fmt.INDEX, str(e))]
+    for it in issues:
+        problems.append(Problem(it.code, f"{fmt.INDEX}:{it.line}", it.message + "; readers skip this line"))
+    ids = [e["id"] for e in entries]
     fr = os.path.join(root, fmt.FRAMES)
     on_disk = {d for d in (os.listdir(fr) if os.path.isdir(fr) else []) if not d.startswith(".")}
     for d in sorted(on_disk - set(ids)):

@@ -37,9 +37,13 @@ Standard library only: ``render_jobs`` (inside Blender) writes with these names 
 from __future__ import annotations
 
 import json
+import logging
 import os
+from typing import NamedTuple
 
 from hoi_core.errors import InputError
+
+log = logging.getLogger("hoi.data")
 
 FORMAT = "hoi-dataset"
 VERSION = 2                 # what the renderer writes
@@ -65,7 +69,8 @@ SCENE_JSON = "scene.json"
 ANNOTATIONS_JSON = "annotations.json"
 HAND_PLY = "meshes/hand.ply"
 OBJECT_PLY = "meshes/object.ply"
-FRAME_FILES = (SCENE_JSON, ANNOTATIONS_JSON, HAND_PLY, OBJECT_PLY)
+MESH_FILES = (HAND_PLY, OBJECT_PLY)
+FRAME_FILES = (SCENE_JSON, ANNOTATIONS_JSON) + MESH_FILES
 
 RGB_PNG = "rgb.png"
 MASK_PNG = "mask.png"
@@ -168,6 +173,82 @@ def annotations_wTh(annotations: dict, where: str = ANNOTATIONS_JSON):
         return annotations["hand"]["wTh"]
     except (KeyError, TypeError):
         raise KeyError(f"{where}: no hand.wTh") from None
+
+
+class IndexIssue(NamedTuple):
+    """A line of ``index.jsonl`` that readers skip: ``code`` is ``bad-index`` (not a JSON object
+    with a plain string "id") or ``duplicate-frame`` (an id already listed); ``line`` counts from 1."""
+
+    line: int
+    code: str
+    message: str
+
+
+def _plain_id(x) -> bool:
+    return isinstance(x, str) and bool(x) and "/" not in x and "\\" not in x and not x.startswith(".")
+
+
+def parse_index(path) -> tuple[list[dict], list[IndexIssue]]:
+    """The entries of an ``index.jsonl`` (first line of each id, in file order) and the lines skipped.
+
+    The one rule for every reader of the index (``hoi_core.data.reader``, ``hoi dataset check``, the
+    trainers, the renderer's resume): a line is used when it is a JSON object whose ``"id"`` is a
+    plain folder name (a non-empty string without ``/`` that does not start with ``.``) and whose
+    ``"split"``, when present, is a string. Any other line (a torn last line after a crash or a full
+    disk, ``[1, 2]``, ``{"split": "train"}``, bytes that are not UTF-8) is skipped and returned as an
+    :class:`IndexIssue`; so is a repeated id. Blank lines are ignored. Raises ``InputError`` only when
+    the file cannot be read at all.
+    """
+    try:
+        with open(path, "rb") as f:
+            data = f.read()
+    except OSError as e:
+        raise InputError(f"{path}: cannot read ({e.strerror or e})") from None
+    entries, issues, seen = [], [], {}
+    for n, raw in enumerate(data.split(b"\n"), 1):
+        if not raw.strip():
+            continue
+        try:
+            e = json.loads(raw.decode("utf-8"))
+        except UnicodeDecodeError:
+            issues.append(IndexIssue(n, "bad-index", "not UTF-8 text"))
+            continue
+        except ValueError as err:
+            issues.append(IndexIssue(n, "bad-index", f"not JSON ({err})"))
+            continue
+        except RecursionError:
+            issues.append(IndexIssue(n, "bad-index", "not an index line (JSON nested too deeply)"))
+            continue
+        if not isinstance(e, dict):
+            issues.append(IndexIssue(n, "bad-index", f"a JSON {type(e).__name__}, not an object with an \"id\""))
+            continue
+        if not _plain_id(e.get("id")):
+            what = "no \"id\"" if "id" not in e else f"id {e['id']!r} is not a plain folder name"
+            issues.append(IndexIssue(n, "bad-index", what))
+            continue
+        if "split" in e and not isinstance(e["split"], str):
+            issues.append(IndexIssue(n, "bad-index", f"split {e['split']!r} is not a string"))
+            continue
+        if e["id"] in seen:
+            issues.append(IndexIssue(n, "duplicate-frame", f"frame {e['id']} listed again (first on line {seen[e['id']]})"))
+            continue
+        seen[e["id"]] = n
+        entries.append(e)
+    return entries, issues
+
+
+def read_index(path) -> list[dict]:
+    """:func:`parse_index`'s entries; each skipped line is logged as a warning naming the file and line
+    (logger ``hoi.data``), so one bad line never stops a reader."""
+    entries, issues = parse_index(path)
+    for it in issues:
+        log.warning("%s: line %d: %s; line skipped", path, it.line, it.message)
+    return entries
+
+
+def entry_split(entry: dict) -> str:
+    """The split of an index entry (``"train"`` when the line has none, as the renderer writes)."""
+    return entry.get("split", "train")
 
 
 class PlanError(InputError):

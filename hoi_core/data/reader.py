@@ -22,6 +22,7 @@ from functools import cached_property
 import numpy as np
 
 from hoi_core.data import format as fmt
+from hoi_core.data import ply
 from hoi_core.errors import InputError
 
 
@@ -56,20 +57,13 @@ def read_exr(path, key: str) -> np.ndarray:
 
 
 def read_ply(path) -> tuple[np.ndarray, np.ndarray]:
-    """Vertices (N,3) float32 and faces (F,3) int64 of a binary PLY written by render_jobs."""
-    with open(path, "rb") as f:
-        data = f.read()
-    end = data.index(b"end_header\n") + len(b"end_header\n")
-    header = data[:end].decode("ascii").splitlines()
-    if "format binary_little_endian 1.0" not in header:
-        raise InputError(f"{path}: only binary little-endian PLY is supported")
-    nv = int(next(h for h in header if h.startswith("element vertex")).split()[2])
-    nf = int(next(h for h in header if h.startswith("element face")).split()[2])
-    v = np.frombuffer(data, dtype="<f4", count=nv * 3, offset=end).reshape(nv, 3)
-    rec = np.frombuffer(data, dtype=[("n", "u1"), ("i", "<i4", (3,))], count=nf, offset=end + nv * 12)
-    if nf and (rec["n"] != 3).any():
-        raise InputError(f"{path}: only triangle faces are supported")
-    return v.copy(), rec["i"].astype(np.int64)
+    """Vertices (N,3) float32 and faces (F,3) int64 of a frame's ``meshes/*.ply``.
+
+    The one PLY reader (:func:`hoi_core.data.ply.read_ply`): any PLY form; raises
+    :class:`~hoi_core.data.ply.PlyError` (an ``InputError`` naming the file) when the file is
+    malformed, truncated or not a usable triangle mesh (no vertices, NaN, faces out of range)."""
+    m = ply.read_ply(path)
+    return m.vertices.astype(np.float32), m.faces
 
 
 @dataclass
@@ -198,27 +192,21 @@ class Dataset:
         if not os.path.isfile(info_path):
             raise InputError(f"{self.root}: not a dataset (no {fmt.DATASET_JSON}); render a job into it first")
         self.info = _load_json(info_path)
-        if self.info.get("format") != fmt.FORMAT:
-            raise InputError(f"{info_path}: format {self.info.get('format')!r}, expected {fmt.FORMAT!r}")
+        got = self.info.get("format") if isinstance(self.info, dict) else None
+        if got != fmt.FORMAT:
+            raise InputError(f"{info_path}: format {got!r}, expected {fmt.FORMAT!r}")
         self.version = fmt.check_version(self.info, info_path)
-        self.entries = []
-        seen = set()
+        # index.jsonl: a line that is not a JSON object with a plain string "id" is skipped and
+        # logged, a repeated id is dropped (format.read_index, the rule every reader follows)
         ipath = os.path.join(self.root, fmt.INDEX)
-        if os.path.isfile(ipath):
-            with open(ipath, encoding="utf-8") as f:
-                for line in f:
-                    if line.strip():
-                        e = json.loads(line)
-                        if e["id"] not in seen:
-                            seen.add(e["id"])
-                            self.entries.append(e)
+        self.entries = fmt.read_index(ipath) if os.path.isfile(ipath) else []
 
     @property
     def ids(self) -> list[str]:
         return [e["id"] for e in self.entries]
 
     def split(self, name: str) -> list[str]:
-        return [e["id"] for e in self.entries if e.get("split", "train") == name]
+        return [e["id"] for e in self.entries if fmt.entry_split(e) == name]
 
     def frame(self, frame_id: str) -> Frame:
         return Frame(self.root, frame_id)

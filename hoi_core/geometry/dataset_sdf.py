@@ -37,17 +37,12 @@ def sdf_filename(res: int) -> str:
 
 
 def _load_ply(path: Path):
-    import trimesh
+    """(vertices float64, faces int64) through the project's PLY reader: a malformed, truncated,
+    empty or NaN mesh is an InputError naming the file (so the frame is counted as failed)."""
+    from hoi_core.data.ply import read_ply
 
-    if not path.is_file():
-        raise InputError(f"{path}: missing")
-    m = trimesh.load(path, force="mesh", process=False)
-    v, f = np.asarray(m.vertices, dtype=np.float64), np.asarray(m.faces, dtype=np.int64)
-    if len(v) == 0 or len(f) == 0:
-        raise InputError(f"{path}: empty mesh")
-    if not np.all(np.isfinite(v)):
-        raise InputError(f"{path}: vertices contain NaN or inf")
-    return v, f
+    m = read_ply(path)
+    return m.vertices, m.faces
 
 
 def _read_wTh(path: Path) -> np.ndarray:

@@ -24,7 +24,10 @@ def sdf_name(res: int) -> str:
 
 
 def list_frames(dataset, split: str | None = None) -> list[Path]:
-    """Complete frames of a dataset (``index.jsonl`` order; all frames when there is no index)."""
+    """Complete frames of a dataset (``index.jsonl`` order; all frames when there is no index).
+
+    Index lines that are not a JSON object with a plain string "id" are skipped with a warning
+    (:func:`hoi_core.data.format.read_index`); a line without "split" is in split "train"."""
     if split == "all":
         split = None
     root = Path(dataset)
@@ -36,16 +39,11 @@ def list_frames(dataset, split: str | None = None) -> list[Path]:
     index = root / fmt.INDEX
     out = []
     if index.is_file():
-        for n, line in enumerate(index.read_text().splitlines()):
-            if not line.strip():
+        # the readers' rule (format.read_index): a bad line is logged and skipped, a repeated id dropped
+        for rec in fmt.read_index(index):
+            if split is not None and fmt.entry_split(rec) != split:
                 continue
-            try:
-                rec = json.loads(line)
-            except json.JSONDecodeError as e:
-                raise InputError(f"{index}: line {n + 1} is not JSON ({e})") from None
-            if split is not None and rec.get("split") != split:
-                continue
-            out.append(frames_dir / str(rec["id"]))
+            out.append(frames_dir / rec["id"])
     else:
         if split is not None:
             raise InputError(f"--split {split}: {index} is missing, so frames have no split")
