@@ -28,7 +28,8 @@ CLIP_START, CLIP_END = 0.005, 100.0
 
 
 class BuildError(ValueError):
-    """A scene that cannot be built (missing mesh or texture file, bad mesh arrays)."""
+    """A scene that cannot be built (missing mesh or texture file, a picture Blender cannot read,
+    bad mesh arrays)."""
 
 
 # ------------------------------------------------------------------------------------- meshes
@@ -128,6 +129,20 @@ def resolve_image(ref: str, texture_dirs) -> str:
                      " (hoi plan exports scikit-image textures to DIR/textures)")
 
 
+def load_texture(ref: str, texture_dirs):
+    """The bpy image of texture reference ``ref`` (:func:`resolve_image`). A file Blender cannot
+    decode (corrupt, truncated, not a picture) raises :class:`BuildError` naming it, so the frame
+    fails before rendering instead of rendering that surface magenta."""
+    path = resolve_image(ref, texture_dirs)
+    try:
+        return compat.load_image(path, check_existing=True)
+    except compat.ImageLoadError:
+        hint = (" (delete it: the renderer re-exports a missing scikit-image picture when scikit-image is "
+                "importable, and `hoi plan` writes them to DIR/textures)" if ref.startswith("skimage:") else "")
+        raise BuildError(f"texture {ref!r}: {path}: Blender cannot read this picture (corrupt, truncated or "
+                         f"not an image){hint}") from None
+
+
 def _ramp(nt, fac_socket, c1, c2):
     ramp = nt.nodes.new("ShaderNodeValToRGB")
     ramp.color_ramp.elements[0].color = (*c1, 1.0)
@@ -174,7 +189,7 @@ def make_material(name: str, m: dict, has_uv: bool, texture_dirs=(), skin: bool 
             color = _ramp(nt, node.outputs["Fac"], base, c2)
         elif kind == "image":
             node = nt.nodes.new("ShaderNodeTexImage")
-            node.image = bpy.data.images.load(resolve_image(tex["image"], texture_dirs), check_existing=True)
+            node.image = load_texture(tex["image"], texture_dirs)
             node.extension = "REPEAT"
             if not has_uv:
                 node.projection = "BOX"
@@ -214,7 +229,7 @@ def build_world(scene, w: dict, texture_dirs=()):
         # camera rays see the photograph as a backdrop (screen-space), other rays the plain colour
         tc = nt.nodes.new("ShaderNodeTexCoord")
         img = nt.nodes.new("ShaderNodeTexImage")
-        img.image = bpy.data.images.load(resolve_image(w["image"], texture_dirs), check_existing=True)
+        img.image = load_texture(w["image"], texture_dirs)
         img.extension = "EXTEND"
         nt.links.new(tc.outputs["Window"], img.inputs["Vector"])
         bg2 = nt.nodes.new("ShaderNodeBackground")

@@ -9,6 +9,8 @@ Differences handled here:
   ``ViewLayer.IndexOB.X`` (one part); depth is ``ViewLayer.Depth.Z`` in both.
 - denoiser settings that only exist in newer versions (``denoising_quality``, ``denoising_use_gpu``).
 - Cycles device selection (``--device auto|cpu|gpu``).
+- pictures Blender cannot decode: ``bpy.data.images.load`` does not raise for a corrupt or
+  truncated file, it makes a 0×0 image that Cycles renders magenta; :func:`load_image` raises.
 
 :func:`opencv_to_blender_camera` is the one place where the OpenCV camera (x right, y down, z
 forward, K in pixels, ``cTw``) becomes Blender's (looking down −z, y up, lens + sensor + shift);
@@ -180,6 +182,31 @@ def apply_camera(scene, cam_obj, K, cTw, width: int, height: int) -> None:
     r.resolution_percentage = 100
     r.pixel_aspect_x = p["pixel_aspect_x"]
     r.pixel_aspect_y = p["pixel_aspect_y"]
+
+
+class ImageLoadError(ValueError):
+    """A picture file that Blender cannot decode (corrupt, truncated, empty or not an image)."""
+
+
+def load_image(path: str, check_existing: bool = True):
+    """``bpy.data.images.load(path)`` that raises :class:`ImageLoadError` when Blender cannot
+    decode the file. Blender does not raise for a corrupt picture: it logs ``unknown file-format``
+    (or a libpng error) and returns an image of size (0, 0) without pixels, which Cycles renders
+    magenta. Reading ``size`` decodes the file (bpy 5.0.1, measured on random bytes, an empty file
+    and truncated and bit-flipped PNGs: all (0, 0) with ``has_data`` false; a good PNG reports
+    its size with ``has_data`` true). The failed image is removed again."""
+    import bpy
+
+    img = bpy.data.images.load(path, check_existing=check_existing)
+    w, h = (int(x) for x in img.size)
+    if w > 0 and h > 0 and img.has_data:
+        return img
+    try:
+        bpy.data.images.remove(img)
+    except (ReferenceError, RuntimeError):
+        pass
+    raise ImageLoadError(f"{path}: Blender cannot read this picture (corrupt, truncated or not an image; "
+                         f"it would render magenta)")
 
 
 def node_tree(idblock):

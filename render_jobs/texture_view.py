@@ -132,7 +132,10 @@ def texture_material(name: str, image_path: str, interpolation: str = "Linear"):
 
     mat, em = _emission_material(name)
     nt = mat.node_tree
-    img = bpy.data.images.load(os.path.abspath(image_path), check_existing=False)
+    try:  # a picture Blender cannot decode would render magenta: refuse it
+        img = compat.load_image(os.path.abspath(image_path), check_existing=False)
+    except compat.ImageLoadError as e:
+        raise TextureViewError(str(e)) from None
     img.colorspace_settings.name = "sRGB"
     img.alpha_mode = "NONE"
     tex = nt.nodes.new("ShaderNodeTexImage")

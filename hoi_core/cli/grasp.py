@@ -82,10 +82,9 @@ def run(args) -> int:
         if len(cat) != 1:
             raise InputError("--category: give one category")
         obj = sample_object(cat[0], np.random.default_rng([args.seed, 1]))
-    ext = obj.extents
-    if ext.max() > 1.0 or ext.max() < 0.01:
-        raise InputError(f"{args.object or args.category}: object is {ext.max():.3g} m long; a hand grasps "
-                         "objects of 1 cm to 1 m (wrong --units? use --scale-to)")
+    msg = io.graspable_size_error(float(obj.extents.max()), args.object or args.category)
+    if msg:
+        raise InputError(msg)
     model = HandModel.from_mano(args.mano) if args.mano else HandModel.builtin(args.side)
     grasps = synthesize_grasps(obj, n=args.n, rng=args.seed, hand_model=model, fast=args.fast,
                                simulate=not args.no_sim)

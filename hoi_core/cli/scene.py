@@ -51,6 +51,10 @@ def run_sample(args) -> int:
     if args.samples < 1:
         raise InputError(f"--samples: must be >= 1, got {args.samples}")
     clutter = J.parse_int_range(args.clutter, "--clutter")
+    from hoi_core.scene.sample import MAX_CLUTTER
+
+    if clutter[1] > MAX_CLUTTER:
+        raise InputError(f"--clutter: at most {MAX_CLUTTER} distractors per frame, got {args.clutter}")
     cats = J.expand_categories(None, "--category", args.category) if args.category else ()
     meshes = tuple(args.mesh or ())
     for m in meshes:

@@ -28,6 +28,19 @@ from hoi_core.objects import ObjectMesh
 
 SUPPORTED = (".obj", ".ply", ".stl", ".off", ".glb", ".gltf")
 UNITS = {"m": 1.0, "cm": 0.01, "mm": 0.001, "in": 0.0254}
+#: The longest side (metres) of an object a hand can grasp: ``hoi grasp`` and the planner refuse
+#: objects outside it (a mesh in the wrong unit is the usual cause).
+GRASPABLE_SIZE_M = (0.01, 1.0)
+
+
+def graspable_size_error(longest_m: float, what: str, hint: str = "wrong --units? use --scale-to") -> str | None:
+    """The error message for an object whose longest side ``longest_m`` lies outside
+    :data:`GRASPABLE_SIZE_M`, or None when it lies inside."""
+    lo, hi = GRASPABLE_SIZE_M
+    if lo <= longest_m <= hi:
+        return None
+    return (f"{what}: object is {longest_m:.3g} m long; a hand grasps objects of {lo * 100:g} cm to {hi:g} m "
+            f"({hint})")
 
 
 # ----------------------------------------------------------------------------------------------

@@ -4,7 +4,7 @@
 
     [job]
     name = "demo"          # free text
-    frames = 2             # number of frames (>= 1)
+    frames = 2             # number of frames (1 - 1000000)
     seed = 7               # frame i is planned from seed (seed, i): shards and reruns agree
 
     [render]
@@ -18,7 +18,7 @@
     [scene]
     views = 8              # cameras per frame
     rig = "dexycb"         # "dexycb" (cameras 0.5-1.2 m around the hand) | "obman" (one close view)
-    clutter = [0, 3]       # distractors per frame: an int or [min, max]
+    clutter = [0, 3]       # distractors per frame: an int or [min, max] (0 - 32)
     side = "right"         # "right" | "left" | "random"
     held_prob = 0.5        # probability that the object is lifted off the table
     table = true
@@ -30,7 +30,8 @@
     categories = ["obman"]     # category names, or the groups "obman", "unseen", "all"
     meshes = []                # mesh files (OBJ/PLY/STL/GLB), relative to the job file
     mesh_units = "m"           # their length unit: m, cm, mm, in
-    mesh_scale_to = 0.15       # optional: rescale so the longest side is this many metres
+    mesh_scale_to = 0.15       # optional: rescale so the longest side is this many metres (0.01-1);
+                               # without it, a mesh's longest side must be 1 cm - 1 m in mesh_units
     distractors = ["all"]      # categories of clutter objects
     pool = "auto"              # procedural objects per category drawn once per job, frames pick
                                # one each: "auto" (about 4 frames per object, at least 8 objects),
@@ -51,14 +52,14 @@
 
     [grasp]
     fast = true                # fast grasp synthesis settings
-    candidates = 4             # grasps synthesised per object (the best is used)
-    attempts = 3               # objects tried per frame before the frame counts as failed
+    candidates = 4             # grasps synthesised per object (the best is used; 1 - 64)
+    attempts = 3               # objects tried per frame before the frame counts as failed (1 - 20)
     require_goals = false      # only grasps meeting every quality goal (penetration <= 2 mm,
                                # >= 3 contact regions, distance <= 5 mm, sim displacement <= 2 cm);
                                # false: the best grasp passing a relaxed gate (<= 5 mm, >= 2 regions)
     library = true             # grasps from per-object libraries, synthesised once and cached on
                                # disk (DIR/grasps or --grasp-cache); false: synthesise every frame
-    library_size = 4           # grasps synthesised into each object's library
+    library_size = 4           # grasps synthesised into each object's library (1 - 64)
     jitter = 1.0               # per-frame perturbation of a library grasp (re-checked); 0: none
 """
 from __future__ import annotations
@@ -89,6 +90,13 @@ _SCHEMA = {
     "hand": {"mano": str},
 }
 _REQUIRED = {"job": ("frames", "seed")}
+
+#: Upper bounds (docs/jobs.md): frame ids have six digits (000000-999999); clutter beyond what a
+#: table holds only costs planning time (hoi_core.scene.sample.MAX_CLUTTER); grasps synthesised per
+#: object and objects tried per frame grow time and memory linearly (1e9 candidates asked 149 GiB).
+MAX_FRAMES = 1_000_000
+MAX_GRASPS = 64      # [grasp].candidates and [grasp].library_size
+MAX_ATTEMPTS = 20    # [grasp].attempts
 
 
 class JobError(InputError):  # noqa: N818 (named like SpecError)
@@ -192,6 +200,26 @@ def _check_type(path, key, v, kind):
     raise AssertionError(kind)
 
 
+def _check_mesh_size(path, rel: str, mesh_path: str, units: str) -> None:
+    """Refuse a mesh file whose longest side (in ``units``) lies outside the sizes ``hoi grasp``
+    accepts (hoi_core.objects.io.GRASPABLE_SIZE_M): a mesh in the wrong unit would otherwise be
+    planned as a 1e6 m object. A file that cannot be read is left to the planner, which skips it for
+    another source of the frame and counts it (docs/jobs.md)."""
+    from hoi_core.objects import io as oio
+
+    try:
+        v, f = oio.read_arrays(mesh_path)
+    except InputError:
+        return
+    v = v[np.unique(f)]
+    longest = float((v.max(0) - v.min(0)).max()) * oio.UNITS[units]
+    msg = oio.graspable_size_error(
+        longest, f"{rel!r} with mesh_units = {units!r}",
+        hint="wrong [objects].mesh_units? or rescale it with [objects].mesh_scale_to")
+    if msg:
+        raise _err(path, "[objects].meshes", msg)
+
+
 def parse_int_range(text: str, what: str = "range") -> tuple[int, int]:
     """``"3"`` → (3, 3); ``"0..3"`` → (0, 3) (inclusive)."""
     s = str(text).strip()
@@ -239,7 +267,7 @@ def auto_pool(frames: int, n_sources: int) -> int:
 
 def parse_job(raw: dict, path: str = "<job>") -> Job:
     """Validate a parsed TOML document; every error names ``path`` and the key."""
-    from hoi_core.scene.sample import RIGS, SceneSettings
+    from hoi_core.scene.sample import MAX_CLUTTER, RIGS, SceneSettings
 
     if not isinstance(raw, dict):
         raise _err(path, "<file>", "not a TOML table")
@@ -261,12 +289,14 @@ def parse_job(raw: dict, path: str = "<job>") -> Job:
 
     j, r, s, o, sp, g, h = (vals[k] for k in ("job", "render", "scene", "objects", "splits", "grasp", "hand"))
 
-    def positive(sect, key, value, lo=1):
+    def positive(sect, key, value, lo=1, hi=None):
         if value < lo:
             raise _err(path, f"[{sect}].{key}", f"must be >= {lo}, got {value}")
+        if hi is not None and value > hi:
+            raise _err(path, f"[{sect}].{key}", f"must lie in [{lo}, {hi}], got {value}")
         return value
 
-    frames = positive("job", "frames", j["frames"])
+    frames = positive("job", "frames", j["frames"], 1, MAX_FRAMES)
     if j["seed"] < 0:
         raise _err(path, "[job].seed", f"must be >= 0, got {j['seed']}")
     width = positive("render", "width", r.get("width", 256), 8)
@@ -301,6 +331,10 @@ def parse_job(raw: dict, path: str = "<job>") -> Job:
     hfov = s.get("hfov_deg", (40.0, 70.0))
     if hfov[0] < 5 or hfov[1] > 150:
         raise _err(path, "[scene].hfov_deg", f"must lie in [5, 150] degrees, got {list(hfov)}")
+    clutter = s.get("clutter", (0, 0))
+    if clutter[1] > MAX_CLUTTER:
+        raise _err(path, "[scene].clutter", f"at most {MAX_CLUTTER} distractors per frame (allowed range "
+                                            f"[0, {MAX_CLUTTER}]), got {list(clutter)}")
     lift = s.get("lift", (0.03, 0.15))
     if lift[0] < 0:
         raise _err(path, "[scene].lift", f"must be >= 0, got {list(lift)}")
@@ -316,13 +350,18 @@ def parse_job(raw: dict, path: str = "<job>") -> Job:
     if not cats and not meshes:
         raise _err(path, "[objects]", "no object sources: give categories and/or meshes")
     units = o.get("mesh_units", "m")
-    from hoi_core.objects.io import UNITS
+    from hoi_core.objects import io as oio
 
-    if units not in UNITS:
-        raise _err(path, "[objects].mesh_units", f"must be one of {', '.join(UNITS)}, got {units!r}")
+    if units not in oio.UNITS:
+        raise _err(path, "[objects].mesh_units", f"must be one of {', '.join(oio.UNITS)}, got {units!r}")
     scale_to = o.get("mesh_scale_to")
-    if scale_to is not None and not 0.01 <= scale_to <= 2.0:
-        raise _err(path, "[objects].mesh_scale_to", f"must lie in [0.01, 2] m, got {scale_to}")
+    lo_m, hi_m = oio.GRASPABLE_SIZE_M
+    if scale_to is not None and not lo_m <= scale_to <= hi_m:
+        raise _err(path, "[objects].mesh_scale_to", f"must lie in [{lo_m:g}, {hi_m:g}] m (the objects a hand "
+                                                    f"grasps, as in `hoi grasp`), got {scale_to}")
+    if scale_to is None:
+        for rel, p in zip(o.get("meshes", ()), meshes):
+            _check_mesh_size(path, rel, p, units)
     dcats = expand_categories(path, "[objects].distractors", o.get("distractors", ("all",)))
     if not dcats and s.get("clutter", (0, 0))[1] > 0:
         raise _err(path, "[objects].distractors", "clutter > 0 needs at least one distractor category")
@@ -340,9 +379,9 @@ def parse_job(raw: dict, path: str = "<job>") -> Job:
             raise _err(path, "[splits].test_categories",
                        "holds out every category of [objects].categories: nothing left for train/val")
 
-    candidates = positive("grasp", "candidates", g.get("candidates", 4))
-    attempts = positive("grasp", "attempts", g.get("attempts", 3))
-    library_size = positive("grasp", "library_size", g.get("library_size", 4))
+    candidates = positive("grasp", "candidates", g.get("candidates", 4), 1, MAX_GRASPS)
+    attempts = positive("grasp", "attempts", g.get("attempts", 3), 1, MAX_ATTEMPTS)
+    library_size = positive("grasp", "library_size", g.get("library_size", 4), 1, MAX_GRASPS)
     jitter = g.get("jitter", 1.0)
     if not 0.0 <= jitter <= 4.0:
         raise _err(path, "[grasp].jitter", f"must lie in [0, 4], got {jitter}")
@@ -364,7 +403,7 @@ def parse_job(raw: dict, path: str = "<job>") -> Job:
     try:
         settings = SceneSettings(
             views=views, width=width, height=height, rig=rig, distance=dist, hfov_deg=hfov,
-            clutter=s.get("clutter", (0, 0)), categories=cats, mesh_files=tuple(meshes),
+            clutter=clutter, categories=cats, mesh_files=tuple(meshes),
             mesh_units=units, mesh_scale_to=scale_to,
             distractor_categories=dcats, side=side, held_prob=s.get("held_prob", 0.5), lift=lift,
             table=s.get("table", True), world_image_prob=s.get("world_image_prob", 0.3),

@@ -21,6 +21,10 @@ from hoi_core.errors import HoiError, InputError
 from hoi_core.scene import spec as S
 
 RIGS = ("dexycb", "obman")
+#: Most distractors per frame (job ``[scene].clutter``, ``hoi scene sample --clutter``): a table
+#: holds far fewer around the hand (the rest are counted as unplaced), and each one costs planning
+#: time; instance ids (uint8) would allow 251.
+MAX_CLUTTER = 32
 
 # --------------------------------------------------------------------------------------------
 # small numpy geometry
@@ -374,6 +378,8 @@ class SceneSettings:
         c = (int(c), int(c)) if isinstance(c, (int, np.integer)) else (int(c[0]), int(c[1]))
         if c[0] < 0 or c[1] < c[0]:
             raise InputError(f"clutter: need 0 <= min <= max, got {c}")
+        if c[1] > MAX_CLUTTER:
+            raise InputError(f"clutter: at most {MAX_CLUTTER} distractors per frame, got {c[1]}")
         self.clutter = c
         if not self.categories and not self.mesh_files:
             raise InputError("objects: no procedural categories and no mesh files to sample from")
@@ -415,8 +421,9 @@ def _load_source(source: str, rng: np.random.Generator, settings: "SceneSettings
     A category gives a new object drawn from ``rng`` or, with ``settings.object_pool`` > 0, one of
     the category's pool objects (:func:`pool_object`) chosen by ``rng``. A mesh file is loaded
     once per process, repaired to a closed surface and rests on z = 0 like procedural objects; a
-    file that cannot be loaded or repaired raises the same InputError every time (the failure is
-    kept too, so it is not repaired again)."""
+    file that cannot be loaded or repaired, or whose longest side lies outside the sizes a hand
+    grasps (hoi_core.objects.io.GRASPABLE_SIZE_M: a wrong ``mesh_units``), raises the same
+    InputError every time (the failure is kept too, so it is not repaired again)."""
     from hoi_core.objects import CATEGORIES, sample_object
 
     if source in CATEGORIES:
@@ -429,8 +436,13 @@ def _load_source(source: str, rng: np.random.Generator, settings: "SceneSettings
     key = (os.path.abspath(source), settings.mesh_units, settings.mesh_scale_to)
     if key not in _MESH_CACHE:
         try:
-            _MESH_CACHE[key] = oio.load_mesh(source, units=settings.mesh_units, center="ground",
-                                             scale_to=settings.mesh_scale_to)
+            obj = oio.load_mesh(source, units=settings.mesh_units, center="ground",
+                                scale_to=settings.mesh_scale_to)
+            msg = oio.graspable_size_error(float(obj.extents.max()), f"{source} (mesh_units {settings.mesh_units!r})",
+                                           hint="wrong [objects].mesh_units? or rescale it with [objects].mesh_scale_to")
+            if msg:
+                raise InputError(msg)
+            _MESH_CACHE[key] = obj
         except InputError as e:
             _MESH_CACHE[key] = e
     got = _MESH_CACHE[key]

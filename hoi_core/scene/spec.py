@@ -28,7 +28,8 @@ only), scale, color2[3]}}.
 
 Meshes are ``.npz`` files with ``vertices`` (N,3) float32, ``faces`` (F,3) int32 and optional
 ``uv`` (N,2) float32. :func:`write_mesh_npz` / :func:`read_mesh_npz` read and write them with the
-standard library only (``numpy.load`` reads them too).
+standard library only (``numpy.load`` reads them too); both refuse NaN/infinite values and face
+indices out of range, and :func:`mesh_problems` lists what is wrong with a file.
 
 ``validate(d)`` returns a normalised copy (plain lists, floats) or raises :class:`SpecError`
 naming the field path (``cameras[3].K``). ``load``/``save`` wrap it; ``save`` is atomic.
@@ -352,16 +353,22 @@ def mesh_paths(spec: dict) -> dict[str, str]:
 
 
 def check_files(spec: dict, spec_path: str) -> None:
-    """Raise :class:`SpecError` if a referenced mesh is missing or malformed."""
+    """Raise :class:`SpecError` if a referenced mesh is missing or malformed (shapes, NaN or
+    infinite vertices or uv, face indices out of range). The error's ``field`` is the first bad
+    mesh field; its message lists every problem of every bad mesh."""
     base = os.path.dirname(os.path.abspath(spec_path))
+    bad = []
     for field, rel in mesh_paths(spec).items():
         p = os.path.join(base, rel)
         if not os.path.isfile(p):
-            raise SpecError(field, f"mesh file {rel!r} not found next to the spec", spec_path)
-        try:
-            read_mesh_npz(p, header_only=True)
-        except (ValueError, OSError, zipfile.BadZipFile, KeyError) as e:
-            raise SpecError(field, f"mesh file {rel!r} is not a valid mesh .npz: {e}", spec_path) from None
+            bad.append((field, f"mesh file {rel!r} not found next to the spec"))
+            continue
+        problems = mesh_problems(p)
+        if problems:
+            bad.append((field, f"mesh file {rel!r} is not a valid mesh .npz: {'; '.join(problems)}"))
+    if bad:
+        msg = bad[0][1] + "".join(f"; {f}: {m}" for f, m in bad[1:])
+        raise SpecError(bad[0][0], msg, spec_path)
 
 
 def load(path, check_meshes: bool = False) -> dict:
@@ -481,6 +488,7 @@ def write_mesh_npz(path, vertices, faces, uv=None) -> None:
 
 
 def _parse_npy(data: bytes, name: str, header_only: bool):
+    """(descr, shape, data bytes or None) of a .npy member."""
     if data[:6] != b"\x93NUMPY":
         raise ValueError(f"{name}: not a .npy member")
     major = data[6]
@@ -491,26 +499,79 @@ def _parse_npy(data: bytes, name: str, header_only: bool):
         hlen = struct.unpack("<I", data[8:12])[0]
         start = 12
     import ast
-    header = ast.literal_eval(data[start:start + hlen].decode("latin1"))
-    descr, shape = header["descr"], tuple(header["shape"])
+    try:
+        header = ast.literal_eval(data[start:start + hlen].decode("latin1"))
+        descr, shape = header["descr"], tuple(header["shape"])
+    except (ValueError, SyntaxError, TypeError, KeyError, MemoryError, RecursionError):
+        raise ValueError(f"{name}: unreadable .npy header") from None
     if header.get("fortran_order"):
         raise ValueError(f"{name}: Fortran-ordered arrays are not supported")
     if descr not in _DTYPES or len(shape) != 2:
         raise ValueError(f"{name}: expected a 2-D {'/'.join(_DTYPES)} array, got {descr} {shape}")
     if header_only:
-        return shape
-    code, size = _DTYPES[descr]
+        return descr, shape, None
+    size = _DTYPES[descr][1]
     count = shape[0] * shape[1]
     body = data[start + hlen:start + hlen + count * size]
     if len(body) != count * size:
         raise ValueError(f"{name}: truncated data")
-    flat = struct.unpack("<%d%s" % (count, code), body)
-    return [list(flat[i * shape[1]:(i + 1) * shape[1]]) for i in range(shape[0])]
+    return descr, shape, body
 
 
-def read_mesh_npz(path, header_only: bool = False) -> dict:
-    """Read a mesh .npz with the standard library: dict of lists of rows (or shapes when
-    ``header_only``). Raises ValueError when the file is not a valid mesh."""
+def _values(descr: str, body: bytes) -> tuple:
+    code, size = _DTYPES[descr]
+    return struct.unpack("<%d%s" % (len(body) // size, code), body)
+
+
+def _bad_rows(descr: str, shape, body: bytes, lo=None, hi=None):
+    """(rows holding a NaN/infinity or a value outside [lo, hi), min, max) of an array; numpy when
+    importable (fast), else the standard library."""
+    try:
+        import numpy as np
+    except ImportError:
+        np = None
+    if np is not None:
+        a = np.frombuffer(body, dtype=descr).reshape(shape)
+        ok = np.isfinite(a) if lo is None else (a >= lo) & (a < hi)
+        return int((~ok.all(1)).sum()), (a.min().item() if a.size else 0), (a.max().item() if a.size else 0)
+    flat, cols = _values(descr, body), shape[1]
+    if lo is None:
+        try:
+            if math.isfinite(math.fsum(flat)):  # the sum of finite values is finite
+                return 0, None, None
+        except (OverflowError, ValueError):  # inf - inf, or too large a sum
+            pass
+        return len({i // cols for i, x in enumerate(flat) if not math.isfinite(x)}), None, None
+    mn, mx = (min(flat), max(flat)) if flat else (0, 0)
+    if lo <= mn and mx < hi:
+        return 0, mn, mx
+    return len({i // cols for i, x in enumerate(flat) if not lo <= x < hi}), mn, mx
+
+
+def _value_problems(arrays: dict) -> list[str]:
+    """What is wrong with the values of a mesh's arrays ({name: (descr, shape, bytes)}): NaN or
+    infinite coordinates, non-integer faces, face indices outside [0, N)."""
+    out = []
+    vd, (nv, _c), vb = arrays["vertices"]
+    bad = _bad_rows(vd, (nv, 3), vb)[0]
+    if bad:
+        out.append(f"{bad} of {nv} vertices have NaN or infinite coordinates")
+    fd, (nf, _c), fb = arrays["faces"]
+    if fd[1] != "i":
+        out.append(f"faces must be integers, got {fd}")
+    else:
+        bad, lo, hi = _bad_rows(fd, (nf, 3), fb, 0, nv)
+        if bad:
+            out.append(f"{bad} of {nf} faces have vertex indices out of range [0, {nv}) (min {lo}, max {hi})")
+    if "uv" in arrays:
+        ud, shp, ub = arrays["uv"]
+        bad = _bad_rows(ud, shp, ub)[0]
+        if bad:
+            out.append(f"{bad} of {shp[0]} uv rows have NaN or infinite values")
+    return out
+
+
+def _read_npz_arrays(path, header_only: bool) -> dict:
     with zipfile.ZipFile(os.fspath(path)) as z:
         names = set(z.namelist())
         out = {}
@@ -520,11 +581,38 @@ def read_mesh_npz(path, header_only: bool = False) -> dict:
                     continue
                 raise ValueError(f"missing array {k!r}")
             out[k] = _parse_npy(z.read(k + ".npy"), k, header_only)
-    shp = {k: (v if header_only else (len(v), len(v[0]) if v else 0)) for k, v in out.items()}
-    if shp["vertices"][1] != 3 or shp["faces"][1] != 3 or shp["vertices"][0] == 0:
-        raise ValueError(f"vertices must be (N,3), faces (F,3); got {shp['vertices']}, {shp['faces']}")
+    shp = {k: v[1] for k, v in out.items()}
+    if shp["vertices"][1] != 3 or shp["faces"][1] != 3 or shp["vertices"][0] == 0 or shp["faces"][0] == 0:
+        raise ValueError(f"vertices must be (N,3), faces (F,3), both non-empty; got {shp['vertices']}, {shp['faces']}")
     if "uv" in shp and shp["uv"] != (shp["vertices"][0], 2):
         raise ValueError(f"uv must be ({shp['vertices'][0]}, 2), got {shp['uv']}")
+    return out
+
+
+def mesh_problems(path) -> list[str]:
+    """Everything wrong with the mesh .npz at ``path`` (empty list: a valid mesh): unreadable file,
+    missing arrays, shapes, NaN/infinite values, non-integer or out-of-range face indices."""
+    try:
+        arrays = _read_npz_arrays(path, header_only=False)
+    except (ValueError, OSError, zipfile.BadZipFile, KeyError, EOFError, NotImplementedError) as e:
+        return [str(e) or type(e).__name__]
+    return _value_problems(arrays)
+
+
+def read_mesh_npz(path, header_only: bool = False) -> dict:
+    """Read a mesh .npz with the standard library: dict of lists of rows (or shapes when
+    ``header_only``). Raises ValueError when the file is not a valid mesh (shapes; and, unless
+    ``header_only``, NaN/infinite values or face indices out of range)."""
+    arrays = _read_npz_arrays(path, header_only)
+    if header_only:
+        return {k: shape for k, (_d, shape, _f) in arrays.items()}
+    problems = _value_problems(arrays)
+    if problems:
+        raise ValueError("; ".join(problems))
+    out = {}
+    for k, (descr, (n, c), body) in arrays.items():
+        flat = _values(descr, body)
+        out[k] = [list(flat[i * c:(i + 1) * c]) for i in range(n)]
     return out
 
 

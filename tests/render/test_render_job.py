@@ -190,3 +190,72 @@ def test_device_gpu_renders_on_a_gpu_or_fails_early_with_a_clear_error(tmp_path)
     else:
         assert r.returncode == 0, r.stderr[-2000:]
         assert json.loads((tmp_path / "index.jsonl").read_text())["device"].startswith("GPU:")
+
+
+def test_unreadable_texture_fails_the_frame_before_rendering_and_is_retried(tmp_path):
+    """Field report (issue 17, item 1): the plan's textures/*.png overwritten with 100 random bytes
+    rendered magenta and the frames were indexed. Now every frame fails before rendering, is logged
+    with the file name, never indexed, and renders once the pictures are good again."""
+    import numpy as np
+
+    from hoi_core.data import format as fmt
+    from hoi_core.scene import spec as S
+
+    scenes.write_job(tmp_path, 2, world_image=True, **KW)
+    tex = fmt.textures_dir(tmp_path)
+    job.ensure_textures(S.load(tmp_path / "plan" / "000000" / "scene.json"), tex)
+    pngs = sorted(p for p in os.listdir(tex) if p.endswith(".png"))
+    assert pngs == ["brick.png", "coffee.png"]
+    rng = np.random.default_rng(1)
+    for p in pngs:
+        with open(os.path.join(tex, p), "wb") as f:
+            f.write(rng.bytes(100))
+    r = subprocess.run(_cmd(tmp_path), cwd=REPO, capture_output=True, text=True, timeout=120)
+    assert r.returncode == 1, r.stderr[-2000:]
+    assert json.loads(r.stdout.strip().splitlines()[-1]) == {"rendered": 0, "failed": 2, "skipped": 0, "total": 2}
+    assert not (tmp_path / "index.jsonl").exists() or _index_ids(tmp_path) == []
+    errs = [json.loads(line) for line in open(tmp_path / "errors.jsonl")]
+    assert [e["id"] for e in errs] == ["000000", "000001"]
+    for e in errs:
+        assert e["error"].startswith("BuildError: texture 'skimage:brick'") and "brick.png" in e["error"], e["error"]
+        assert "cannot read this picture" in e["error"]
+        assert "render_view" not in e["traceback"]  # failed while building the scene, before any render
+    assert "brick.png" in r.stderr
+    assert os.listdir(tmp_path / "frames") == []
+    # retried like any failed frame: deleted pictures are re-exported (scikit-image is importable here)
+    for p in pngs:
+        os.remove(os.path.join(tex, p))
+    r = subprocess.run(_cmd(tmp_path), cwd=REPO, capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert json.loads(r.stdout.strip().splitlines()[-1]) == {"rendered": 2, "failed": 0, "skipped": 0, "total": 2}
+    assert sorted(_index_ids(tmp_path)) == ["000000", "000001"]
+
+
+def test_load_image_refuses_pictures_blender_cannot_decode(tmp_path):
+    """compat.load_image: random bytes, an empty file, a truncated and a bit-flipped PNG all raise
+    (bpy makes 0x0 images of them without raising); a good PNG loads. The world picture goes through
+    the same check (build.load_texture), naming its file."""
+    import numpy as np
+
+    from render_jobs import build, compat, writer
+
+    compat.reset_scene()
+    good = tmp_path / "good.png"
+    writer.write_png(str(good), np.random.default_rng(0).integers(0, 255, (64, 64, 3)).astype(np.uint8), srgb=True)
+    data = good.read_bytes()
+    flipped = bytearray(data)
+    flipped[len(data) // 2:len(data) // 2 + 40] = b"\0" * 40
+    bad = {"random.png": np.random.default_rng(2).bytes(100), "empty.png": b"",
+           "truncated.png": data[:len(data) // 2], "flipped.png": bytes(flipped)}
+    img = compat.load_image(str(good))
+    assert tuple(img.size) == (64, 64) and img.has_data
+    for name, b in bad.items():
+        (tmp_path / name).write_bytes(b)
+        n_images = len(__import__("bpy").data.images)
+        with pytest.raises(compat.ImageLoadError, match="cannot read this picture"):
+            compat.load_image(str(tmp_path / name))
+        assert len(__import__("bpy").data.images) == n_images  # the failed image is not left behind
+    (tmp_path / "coffee.png").write_bytes(bad["random.png"])
+    with pytest.raises(build.BuildError, match=r"texture 'skimage:coffee': .*coffee\.png: Blender cannot read"):
+        build.build_world(__import__("bpy").context.scene,
+                          {"color": [0.3, 0.3, 0.3], "strength": 1.0, "image": "skimage:coffee"}, [str(tmp_path)])

@@ -123,3 +123,74 @@ def test_int_range_parser():
     for bad in ("3..1", "-1", "a..b", "1..2..3"):
         with pytest.raises(Exception, match="expected|need"):
             parse_int_range(bad, "--clutter")
+
+
+# --- issue 17 (hardening): object sizes and upper bounds --------------------------------------
+def _cube_obj(path, side):
+    import trimesh
+
+    trimesh.creation.box(extents=(side, side, side)).export(path)
+    return path
+
+
+def test_mesh_in_the_wrong_unit_is_refused_at_load_time(tmp_path):
+    """Field report item 2: a 1e6 m cube in [objects].meshes (units m) was planned as a valid scene."""
+    _cube_obj(tmp_path / "giant.obj", 1e6)
+    p = _write(tmp_path, MIN + '[objects]\ncategories = []\nmeshes = ["giant.obj"]\nmesh_units = "m"\n')
+    with pytest.raises(JobError) as ei:
+        load_job(p)
+    msg = str(ei.value)
+    for part in (str(p), "[objects].meshes", "'giant.obj'", "mesh_units = 'm'", "1e+06 m long",
+                 "a hand grasps objects of 1 cm to 1 m", "[objects].mesh_units", "[objects].mesh_scale_to"):
+        assert part in msg, msg
+    # rescaled it is fine; so is a mesh whose unit is right
+    assert load_job(_write(tmp_path, MIN + '[objects]\ncategories = []\nmeshes = ["giant.obj"]\n'
+                                          'mesh_scale_to = 0.15\n')).settings.mesh_scale_to == 0.15
+    _cube_obj(tmp_path / "cm.obj", 15.0)
+    load_job(_write(tmp_path, MIN + '[objects]\ncategories = []\nmeshes = ["cm.obj"]\nmesh_units = "cm"\n'))
+    with pytest.raises(JobError, match=r"\[objects\]\.meshes: 'cm\.obj' with mesh_units = 'm': object is 15 m long"):
+        load_job(_write(tmp_path, MIN + '[objects]\ncategories = []\nmeshes = ["cm.obj"]\n'))
+    _cube_obj(tmp_path / "small.obj", 5.0)
+    with pytest.raises(JobError, match=r"\[objects\]\.meshes: 'small\.obj' with mesh_units = 'mm': object is 0\.005 m"):
+        load_job(_write(tmp_path, MIN + '[objects]\ncategories = ["can"]\nmeshes = ["small.obj"]\nmesh_units = "mm"\n'))
+    with pytest.raises(JobError, match=r"\[objects\]\.mesh_scale_to: must lie in \[0\.01, 1\] m"):
+        load_job(_write(tmp_path, MIN + '[objects]\ncategories = []\nmeshes = ["giant.obj"]\nmesh_scale_to = 1.5\n'))
+
+
+def test_planner_skips_a_mesh_of_the_wrong_size_it_is_handed_directly(tmp_path):
+    """compose_scene (SceneSettings built without a job file, e.g. `hoi scene sample --object`)
+    applies the same bounds: the mesh is an unusable source, named with its size."""
+    from hoi_core.scene import sample as SA
+
+    giant = str(_cube_obj(tmp_path / "giant.obj", 1e6))
+    SA._MESH_CACHE.clear()
+    st = SA.SceneSettings(views=1, categories=(), mesh_files=(giant,), attempts=1)
+    with pytest.raises(SA.SceneError, match=r"no usable object source: .*giant\.obj.*1e\+06 m long"):
+        SA.compose_scene(0, st, out_dir=str(tmp_path / "s"), write=False)
+
+
+@pytest.mark.parametrize("extra, key, allowed", [
+    ("[scene]\nclutter = 100000\n", "[scene].clutter", "[0, 32]"),
+    ("[scene]\nclutter = [0, 33]\n", "[scene].clutter", "[0, 32]"),
+    ("[grasp]\ncandidates = 1000000000\n", "[grasp].candidates", "[1, 64]"),
+    ("[grasp]\nlibrary_size = 65\n", "[grasp].library_size", "[1, 64]"),
+    ("[grasp]\nattempts = 21\n", "[grasp].attempts", "[1, 20]"),
+])
+def test_sizes_have_upper_bounds_naming_key_and_range(tmp_path, extra, key, allowed):
+    """Field report item 12: clutter = 100000 hung planning, candidates = 1e9 asked 149 GiB."""
+    p = _write(tmp_path, MIN + extra)
+    with pytest.raises(JobError) as ei:
+        load_job(p)
+    msg = str(ei.value)
+    assert str(p) in msg and key in msg and allowed in msg, msg
+
+
+def test_frames_upper_bound_and_the_largest_values_allowed(tmp_path):
+    with pytest.raises(JobError, match=r"\[job\]\.frames: must lie in \[1, 1000000\], got 2000000000"):
+        load_job(_write(tmp_path, "[job]\nframes = 2000000000\nseed = 1\n"))
+    with pytest.raises(JobError, match=r"\[grasp\]\.candidates: expected an integer, got 1000000000\.0"):
+        load_job(_write(tmp_path, MIN + "[grasp]\ncandidates = 1e9\n"))
+    j = load_job(_write(tmp_path, "[job]\nframes = 1000000\nseed = 1\n[scene]\nclutter = [0, 32]\n"
+                                  "[grasp]\ncandidates = 64\nlibrary_size = 64\nattempts = 20\n"))
+    assert (j.frames, j.settings.clutter, j.settings.grasp_candidates, j.settings.attempts) == (1000000, (0, 32), 64, 20)
+    assert j.frame_id(j.frames - 1) == "999999"

@@ -209,3 +209,69 @@ def test_mesh_npz_bytes_are_deterministic_for_lists_and_arrays(tmp_path):
         spec.write_mesh_npz(tmp_path / "c.npz", np.full((3, 3), np.nan), [[0, 1, 2]])
     with pytest.raises(InputError, match=r"\(N,3\)"):
         spec.write_mesh_npz(tmp_path / "c.npz", np.zeros((3, 2)), [[0, 1, 2]])
+
+
+def _poison_hand(d):
+    """The field report's input (issue 17, item 9): NaN vertices and a face index out of range."""
+    np.savez(d / "hand.npz", vertices=np.full((10, 3), np.nan, np.float32), faces=np.array([[0, 1, 99]], np.int32))
+
+
+def test_scene_check_reports_nan_vertices_and_out_of_range_faces(example, capsys):
+    from hoi_core.cli.main import main as hoi_main
+
+    _s, path = example
+    assert hoi_main(["scene", "check", str(path)]) == 0
+    capsys.readouterr()
+    _poison_hand(path.parent)
+    assert hoi_main(["scene", "check", str(path)]) == 2
+    err = capsys.readouterr().err
+    assert str(path) in err and "hand.mesh" in err and "'hand.npz'" in err, err
+    assert "10 of 10 vertices have NaN or infinite coordinates" in err, err
+    assert "1 of 1 faces have vertex indices out of range [0, 10) (min 0, max 99)" in err, err
+    with pytest.raises(SpecError) as ei:
+        spec.load(path, check_meshes=True)
+    assert ei.value.field == "hand.mesh"
+    with pytest.raises(ValueError, match="NaN"):
+        spec.read_mesh_npz(path.parent / "hand.npz")
+    assert spec.read_mesh_npz(path.parent / "hand.npz", header_only=True)["faces"] == (1, 3)
+
+
+def test_mesh_value_problems_are_all_listed_with_and_without_numpy(example):
+    _s, path = example
+    d = path.parent
+    _poison_hand(d)
+    v, f = spec.icosphere(0.03, 1)
+    uv = np.zeros((len(v), 2), np.float32)
+    uv[3] = np.inf
+    np.savez(d / "object.npz", vertices=np.asarray(v, np.float32), faces=np.asarray(f, np.int32), uv=uv)
+    np.savez(d / "distractor_00.npz", vertices=np.asarray(v, np.float32), faces=np.asarray(f, np.float32))
+    with pytest.raises(SpecError) as ei:
+        spec.load(path, check_meshes=True)
+    msg = str(ei.value)
+    assert ei.value.field == "hand.mesh"
+    for part in ("hand.mesh: mesh file 'hand.npz'", "object.mesh: mesh file 'object.npz'",
+                 "1 of 42 uv rows have NaN or infinite values", "distractors[0].mesh",
+                 "faces must be integers, got <f4"):
+        assert part in msg, msg
+    # the standard-library path (a Blender without numpy) finds the same problems
+    code = ("import sys; sys.modules['numpy'] = None\n"
+            "from hoi_core.scene import spec\n"
+            "for n in ('hand', 'object', 'distractor_00'):\n"
+            f"    print(spec.mesh_problems({str(d)!r} + '/' + n + '.npz'))\n")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.splitlines() == [str(spec.mesh_problems(d / f"{n}.npz")) for n in ("hand", "object", "distractor_00")]
+    assert "max 99" in r.stdout and "uv rows" in r.stdout and "integers" in r.stdout
+
+
+def test_renderer_mesh_loader_refuses_the_same_meshes(example):
+    """render_jobs.build.load_mesh (numpy, what the renderer reads) rejects the poisoned hand too."""
+    from render_jobs import build
+
+    _s, path = example
+    _poison_hand(path.parent)
+    with pytest.raises(build.BuildError, match="NaN"):
+        build.load_mesh(str(path.parent / "hand.npz"))
+    np.savez(path.parent / "hand.npz", vertices=np.zeros((10, 3), np.float32), faces=np.array([[0, 1, 99]], np.int32))
+    with pytest.raises(build.BuildError, match="out of range"):
+        build.load_mesh(str(path.parent / "hand.npz"))
