@@ -101,10 +101,27 @@ def blender_arrays(m):
     return w.vertices, w.faces, w.colors, loop_uv
 
 
-def texture_image(name: str, texture, created: _Created) -> bpy.types.Image:
+def load_image(path, created: _Created):
+    """``bpy.data.images.load`` that returns None for a file Blender cannot decode: it does not
+    raise for a corrupt or truncated picture but makes a 0×0 image that renders magenta (reading
+    ``size`` decodes the file). A failed image it made is removed again."""
+    before = set(bpy.data.images)
+    img = bpy.data.images.load(os.path.abspath(str(path)), check_existing=True)
+    new = img not in before
+    if tuple(img.size) == (0, 0) or not img.has_data:
+        if new:
+            bpy.data.images.remove(img)
+        return None
+    if new:
+        created.add(img)
+    return img
+
+
+def texture_image(name: str, texture, created: _Created) -> bpy.types.Image | None:
     """A part's colour texture as an image data-block named ``name``: a PNG path is loaded and
     referenced (an image already loaded from that file is reused); an (H,W,3|4) uint8 array (an
-    unwritten Result; row 0 = top) becomes a packed image. Colour space sRGB."""
+    unwritten Result; row 0 = top) becomes a packed image. Colour space sRGB. None when Blender
+    cannot decode the file (:func:`load_image`)."""
     if isinstance(texture, np.ndarray):
         a = np.asarray(texture, dtype=np.uint8)
         h, w, c = a.shape
@@ -116,9 +133,10 @@ def texture_image(name: str, texture, created: _Created) -> bpy.types.Image:
         img.pack()
     else:
         before = set(bpy.data.images)
-        img = bpy.data.images.load(os.path.abspath(str(texture)), check_existing=True)
+        img = load_image(texture, created)
+        if img is None:
+            return None
         if img not in before:
-            created.add(img)
             img.name = name
     img.colorspace_settings.name = "sRGB"
     return img
@@ -233,6 +251,9 @@ def import_result(path, context=None, *, set_resolution: bool = True, rig_hand: 
         def part_material(part, spec, default_color, mesh):
             tex = getattr(res, f"{part}_texture", None)
             image = None if tex is None else texture_image(f"{res.id} {part} texture", tex, created)
+            if tex is not None and image is None:
+                messages.append(f"{part}: texture {tex} cannot be read (corrupt or not an image); "
+                                "imported with its material colour")
             return make_material(f"{res.id} {part}", spec, default_color, mesh.colors is not None, created,
                                  image=image)
 
@@ -285,11 +306,11 @@ def import_result(path, context=None, *, set_resolution: bool = True, rig_hand: 
                 camera.apply_to_camera(cobj, scene, v.K, v.cTw, v.width, v.height,
                                        set_resolution=set_resolution and i == 0)
                 cobj["hoi_view"] = v.name
-                if v.image is not None:
-                    before = set(bpy.data.images)
-                    img = bpy.data.images.load(str(v.image), check_existing=True)
-                    if img not in before:
-                        created.add(img)
+                img = load_image(v.image, created) if v.image is not None else None
+                if v.image is not None and img is None:
+                    messages.append(f"view {v.name}: {v.image} cannot be read (corrupt or not an image); "
+                                    "camera imported without its background")
+                if img is not None:
                     cam.show_background_images = True
                     bg = cam.background_images.new()
                     bg.image = img

@@ -274,3 +274,24 @@ def test_glb_export_lands_in_blender_where_hoi_put_it(tmp_path):
     finally:
         for o in new.values():
             bpy.data.objects.remove(o, do_unlink=True)
+
+
+def test_unreadable_texture_and_view_image_are_reported_not_rendered_magenta(registered, tmp_path):
+    """A texture or view image Blender cannot decode (here: 100 random bytes) would come in as a
+    0×0 image that renders magenta: the import goes on without it and says which file."""
+    import bpy
+
+    out, _ = make_textured(tmp_path, name="broken")
+    rng = np.random.default_rng(0)
+    (out / "textures" / "object.png").write_bytes(rng.bytes(100))
+    view_png = sorted((out / "views").glob("*.png"))[0]
+    view_png.write_bytes(rng.bytes(100))
+    n_images = len(bpy.data.images)
+    coll, messages = registered.importer.import_result(str(out))
+    text = "\n".join(messages)
+    assert "object.png cannot be read" in text and f"{view_png} cannot be read" in text
+    hand, obj = _objects(coll)
+    assert not any(n.type == "TEX_IMAGE" for n in obj.active_material.node_tree.nodes)
+    assert any(n.type == "TEX_IMAGE" for n in hand.active_material.node_tree.nodes)   # the good one stays
+    assert all(tuple(im.size) != (0, 0) for im in bpy.data.images)                    # no 0×0 leftovers
+    assert len(bpy.data.images) == n_images + len(list((out / "views").glob("*.png"))) - 1 + 1
