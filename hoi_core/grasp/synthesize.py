@@ -514,6 +514,31 @@ def _oTh(model, go, betas, tr):
     return T
 
 
+def _back_off(hv, hand_f, labels, ov, of, sdf, q, tries: int = 3):
+    """A grasp that misses only the penetration goal by a little (up to twice it) is moved out of
+    the object along the outward normal at its deepest vertex by the excess (+0.1 mm), up to
+    ``tries`` times; the move is kept only when the grasp then passes the static goals. Returns
+    the translation (object frame) and the grasp's static quality."""
+    goal = Q.GOALS["max_penetration_mm"]
+    shift, q0 = np.zeros(3), q
+    if Q.passes(q, with_sim=False) or not goal < q["max_penetration_mm"] <= 2 * goal:
+        return shift, q
+    s = Q.exact_sdf(hv, ov, of)
+    for _ in range(tries):
+        k = int(np.argmin(s))
+        n = sdf.normals(torch.tensor(hv[k] + shift, dtype=torch.float32)).numpy().astype(np.float64)
+        step = (max(-s[k], 0.0) - goal * 1e-3 + 1e-4) * n
+        trial = shift + step
+        q2 = Q.static_quality(hv + trial, hand_f, labels, ov, of, volume=False)
+        if Q.passes(q2, with_sim=False):
+            return trial, q2
+        if q2["max_penetration_mm"] >= q["max_penetration_mm"]:
+            break
+        shift, q = trial, q2
+        s = Q.exact_sdf(hv + shift, ov, of)
+    return np.zeros(3), q0
+
+
 def _rank_key(q):
     return (
         Q.passes(q, with_sim=True) and "sim_displacement_cm" in q,
@@ -614,9 +639,12 @@ def _synthesize(object_mesh, n, rng, hand_model, fast, side, betas, n_candidates
         hv = out.vertices.numpy().astype(np.float64)
         hj = out.joints.numpy().astype(np.float64)
         for b in range(B):
-            GO.append(go[b]), TR.append(tr[b]), HP.append(hp[b]), BE.append(be[b]), HV.append(hv[b]), HJ.append(hj[b])
+            q = Q.static_quality(hv[b], hand_f, zones.labels, ov, of, volume=False)
+            shift, q = _back_off(hv[b], hand_f, zones.labels, ov, of, sdf, q)
+            GO.append(go[b]), TR.append(tr[b] + shift), HP.append(hp[b]), BE.append(be[b])
+            HV.append(hv[b] + shift), HJ.append(hj[b] + shift)
             names.append(f"{fam[b]}:{nm[b]}")
-            quals.append(Q.static_quality(hv[b], hand_f, zones.labels, ov, of, volume=False))
+            quals.append(q)
         if not simulate:
             break
         # simulate the statically valid candidates, best first, until n of them hold the object

@@ -239,3 +239,29 @@ def test_cli_grasp(tmp_path, capsys):
     assert main(["grasp", "--object", str(src), "--units", "mm", "--out", str(tmp_path / "g3")]) == 2
     assert "wrong --units" in capsys.readouterr().err
     assert not (tmp_path / "g2").exists() and not (tmp_path / "g3").exists()
+
+
+def test_back_off_moves_a_slightly_penetrating_grasp_out_and_keeps_good_ones(hand):
+    """A grasp that passes the static goals, pushed 1 mm further into the object (now over the
+    2 mm penetration goal), is moved back out along the object's normal until it passes again; a
+    grasp that already passes is left where it is."""
+    from hoi_core.grasp.synthesize import _back_off
+
+    obj = sample_object("can", 3)
+    g = synthesize_grasps(obj, n=1, rng=0, hand_model=hand, fast=True, simulate=False)[0]
+    z = hand_zones(hand)
+    sdf = ObjectSDF(obj.vertices, obj.faces)
+    q = Q.static_quality(g.vertices, hand.faces_closed, z.labels, obj.vertices, obj.faces, volume=False)
+    assert Q.passes(q, with_sim=False)
+    shift, q_same = _back_off(g.vertices, hand.faces_closed, z.labels, obj.vertices, obj.faces, sdf, q)
+    assert np.all(shift == 0) and q_same is q
+    s = exact_sdf(g.vertices, obj.vertices, obj.faces)
+    k = int(np.argmin(s))
+    inward = -sdf.normals(torch.tensor(g.vertices[k], dtype=torch.float32)).numpy()
+    depth_mm = max(-s[k], 0.0) * 1000
+    pushed = g.vertices + inward * (2.0 - depth_mm + 0.8) * 1e-3          # 2.8 mm at the deepest point
+    qp = Q.static_quality(pushed, hand.faces_closed, z.labels, obj.vertices, obj.faces, volume=False)
+    assert 2.0 < qp["max_penetration_mm"] <= 4.0 and not Q.passes(qp, with_sim=False)
+    shift, qb = _back_off(pushed, hand.faces_closed, z.labels, obj.vertices, obj.faces, sdf, qp)
+    assert np.linalg.norm(shift) > 0.5e-3 and Q.passes(qb, with_sim=False)
+    assert qb["max_penetration_mm"] <= 2.0
