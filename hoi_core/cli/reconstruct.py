@@ -47,6 +47,9 @@ def cmd_reconstruct(args) -> int:
 
     method = args.method or ("svho" if args.wrist == "gt" else "image-only")
     out = args.out or f"result-{Path(args.frame).resolve().name}"
+    if args.texture:   # before minutes of reconstruction
+        from hoi_core.texture.atlas import check_size
+        check_size(args.texture_size, "--texture-size")
     if method == "svho":
         from hoi_core.infer.reconstruct import reconstruct_frame
         from hoi_core.models.weights import path as shipped

@@ -65,8 +65,10 @@ def texture(args) -> int:
     from pathlib import Path
 
     from hoi_core import result
+    from hoi_core.texture.atlas import check_size
     from hoi_core.texture.bake import texture_result
 
+    check_size(args.size, "--size")
     r = result.read_result(args.result_dir)
     out, stats, t = texture_result(r, size=args.size)
     dest = Path(args.out) if args.out else Path(args.result_dir)

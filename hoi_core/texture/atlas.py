@@ -14,6 +14,20 @@ from hoi_core.result import Mesh
 
 #: fraction of the texture the charts' area is scaled to (before packing)
 FILL = 0.45
+#: texture sizes the bake accepts (texels per side)
+SIZE_RANGE = (16, 8192)
+
+
+def check_size(size, what: str = "texture size") -> int:
+    """``size`` as an int within :data:`SIZE_RANGE`, else an InputError naming ``what``."""
+    lo, hi = SIZE_RANGE
+    try:
+        s = int(size)
+    except (TypeError, ValueError):
+        raise InputError(f"{what} must be an integer, got {size!r}") from None
+    if s != size or not lo <= s <= hi:
+        raise InputError(f"{what} must be an integer in [{lo}, {hi}] texels, got {size!r}")
+    return s
 
 
 def _generate(xatlas, v, f, texels_per_unit: float, size: int, padding: int):
@@ -33,9 +47,7 @@ def layout(vertices, faces, size: int = 1024, padding: int = 2):
     ``vertices``, the split faces and uv (N,2) float32 in [0, 1] (v up) for a ``size``² texture."""
     import xatlas
 
-    size = int(size)
-    if size < 16:
-        raise InputError(f"texture size must be at least 16 texels, got {size}")
+    size = check_size(size)
     v = np.ascontiguousarray(vertices, np.float32)
     f = np.ascontiguousarray(faces, np.uint32)
     if not len(f):

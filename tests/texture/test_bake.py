@@ -135,7 +135,7 @@ def test_bad_input_is_reported():
         BakeView(K, np.eye(4), np.zeros((8, 8, 3)), {"obj": np.zeros((4, 4), bool)})
     with pytest.raises(InputError, match="image"):
         BakeView(K, np.eye(4), np.zeros((8, 8)))
-    with pytest.raises(InputError, match="at least 16"):
+    with pytest.raises(InputError, match=r"in \[16, 8192\]"):
         unwrap(cube, 8)
     with pytest.raises(InputError, match="nothing to bake"):
         bake({}, [], 32)

@@ -97,6 +97,12 @@ def test_cli_texture_and_export(tmp_path, capsys):
     assert main(["result", "export", str(folder), "--out", str(tmp_path / "c.obj")]) == 2
     assert ".glb" in capsys.readouterr().err
     assert main(["result", "texture", str(tmp_path / "nope")]) == 2
+    for bad in ("0", "100000", "-5"):
+        capsys.readouterr()
+        assert main(["result", "texture", str(folder), "--size", bad]) == 2
+        assert "--size must be an integer in [16, 8192]" in capsys.readouterr().err
+    assert main(["reconstruct", str(folder), "--texture", "--texture-size", "0", "--out", str(tmp_path / "r")]) == 2
+    assert "--texture-size" in capsys.readouterr().err and not (tmp_path / "r").exists()
     assert not (tmp_path / "c.obj").exists()
 
 
