@@ -337,6 +337,13 @@ def build_scene(spec: dict, base_dir: str, texture_dirs=(), gt_passes: bool = Tr
     build_world(scene, spec["world"], texture_dirs)
     cams = []
     for c in spec["cameras"]:
+        fx, fy = float(c["K"][0][0]), float(c["K"][1][1])
+        if abs(fx - fy) > 1e-9 * max(abs(fx), abs(fy)):
+            # measured on bpy 5.0.1: a pixel aspect other than 1 makes the multilayer EXR of the passes
+            # unwritable ("Conflicting attributes found for header :: ... 'pixelAspectRatio'"), after
+            # the whole render; refuse it before
+            raise BuildError(f"camera {c['name']}: fx {fx:.6g} != fy {fy:.6g} (non-square pixels): Blender cannot "
+                             "write the render passes of non-square pixels; give the camera square pixels (fx = fy)")
         cd = bpy.data.cameras.new(c["name"])
         cd.clip_start, cd.clip_end = CLIP_START, CLIP_END
         ob = bpy.data.objects.new(c["name"], cd)

@@ -259,3 +259,16 @@ def test_load_image_refuses_pictures_blender_cannot_decode(tmp_path):
     with pytest.raises(build.BuildError, match=r"texture 'skimage:coffee': .*coffee\.png: Blender cannot read"):
         build.build_world(__import__("bpy").context.scene,
                           {"color": [0.3, 0.3, 0.3], "strength": 1.0, "image": "skimage:coffee"}, [str(tmp_path)])
+
+
+def test_non_square_pixels_fail_the_frame_before_rendering(tmp_path):
+    """bpy 5.0.1 cannot write the passes' multilayer EXR for a camera with fx != fy (it used to fail
+    after the render with 'Error writing render result'): the frame fails while building the scene,
+    with a message that names the camera and says what to do."""
+    scenes.write_job(tmp_path, 1, fx_scale=1.25, **KW)
+    r = subprocess.run(_cmd(tmp_path), cwd=REPO, capture_output=True, text=True, timeout=120)
+    assert r.returncode == 1, r.stderr[-2000:]
+    assert json.loads(r.stdout.strip().splitlines()[-1])["failed"] == 1
+    err = json.loads(open(tmp_path / "errors.jsonl").readline())
+    assert err["error"].startswith("BuildError: camera cam00: fx") and "square pixels" in err["error"], err["error"]
+    assert "render_view" not in err["traceback"]
