@@ -624,6 +624,8 @@ def read_result(path) -> Result:
         doc = json.loads(jpath.read_text(encoding="utf-8"))
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
         raise ResultError(f"{jpath}: not valid JSON ({e})") from None
+    except RecursionError:
+        raise ResultError(f"{jpath}: not valid JSON (nested too deeply)") from None
     try:
         return _from_doc(doc, folder)
     except ResultError as e:
@@ -728,6 +730,8 @@ def _read_json(path: Path, what: str):
         return json.loads(path.read_text(encoding="utf-8"))
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
         raise InputError(f"{path}: not valid JSON ({e})") from None
+    except RecursionError:
+        raise InputError(f"{path}: not valid JSON (nested too deeply)") from None
 
 
 def from_frame(frame_dir) -> Result:

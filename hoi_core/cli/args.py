@@ -3,6 +3,7 @@ inside Blender)."""
 from __future__ import annotations
 
 import argparse
+import math
 
 
 def positive_int(text: str) -> int:
@@ -15,3 +16,79 @@ def positive_int(text: str) -> int:
     if v < 1:
         raise argparse.ArgumentTypeError(f"must be at least 1, got {v}")
     return v
+
+
+def _int(text: str) -> int:
+    try:
+        return int(text)
+    except (TypeError, ValueError):
+        raise argparse.ArgumentTypeError(f"{text!r} is not a whole number") from None
+
+
+def _float(text: str) -> float:
+    try:
+        v = float(text)
+    except (TypeError, ValueError):
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not math.isfinite(v):
+        raise argparse.ArgumentTypeError(f"must be a finite number, got {text}")
+    return v
+
+
+def non_negative_int(text: str) -> int:
+    """A seed or a thread count (``--seed``, ``--threads``): an integer >= 0 (numpy refuses negative seeds)."""
+    v = _int(text)
+    if v < 0:
+        raise argparse.ArgumentTypeError(f"must be >= 0, got {v}")
+    return v
+
+
+def positive_float(text: str) -> float:
+    """A learning rate (``--lr``): a finite number > 0 (NaN, inf, 0 and negatives are refused)."""
+    v = _float(text)
+    if not v > 0:
+        raise argparse.ArgumentTypeError(f"must be a positive number, got {text}")
+    return v
+
+
+def int_range(lo: int, hi: int, multiple: int = 1):
+    """An argparse type for an integer in [lo, hi] (and a multiple of ``multiple``): grid resolutions,
+    where 0 divides by zero and a huge value exhausts memory."""
+    def check(text: str) -> int:
+        v = _int(text)
+        if not lo <= v <= hi or v % multiple:
+            extra = f", a multiple of {multiple}" if multiple > 1 else ""
+            raise argparse.ArgumentTypeError(f"must be an integer in [{lo}, {hi}]{extra}, got {v}")
+        return v
+    check.__name__ = f"int in [{lo}, {hi}]"
+    return check
+
+
+#: ``--res`` of the remesher (``hoi objects repair``): voxels along the longest side (retried at 1.5x).
+REMESH_RES = (16, 256)
+#: ``--res`` of decoded output grids (``hoi reconstruct``, ``hoi eval ae|multiview``): multiples of 8.
+GRID_RES = (16, 256)
+remesh_res = int_range(*REMESH_RES)
+grid_res = int_range(*GRID_RES, multiple=8)
+
+#: ``--betas``: shape parameters are in standard deviations; ±3 is the adult range (docs/hand.md).
+BETA_MAX = 10.0
+
+
+def beta(text: str) -> float:
+    """One ``--betas`` value: finite, |b| <= BETA_MAX (1e30 used to write a 1e28 m hand)."""
+    v = _float(text)
+    if abs(v) > BETA_MAX:
+        raise argparse.ArgumentTypeError(f"must be within ±{BETA_MAX:g} (standard deviations), got {text}")
+    return v
+
+
+def torch_device(text: str) -> str:
+    """``--device`` of the trainers: auto, cpu, cuda or cuda:N (checked before any data is read)."""
+    t = text.strip().lower()
+    if t in ("auto", "cpu", "cuda"):
+        return t
+    if t.startswith("cuda:") and t[5:].isdigit():
+        return t
+    hint = " (the trainers call the GPU 'cuda'; 'gpu' is `hoi render`'s name)" if t == "gpu" else ""
+    raise argparse.ArgumentTypeError(f"{text!r}: choose auto, cpu, cuda or cuda:N{hint}")

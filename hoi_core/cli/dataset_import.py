@@ -1,7 +1,7 @@
 """``hoi dataset import dexycb|ho3d|obman:PATH --out DIR``: a real dataset in our layout."""
 from __future__ import annotations
 
-from hoi_core.cli.args import positive_int
+from hoi_core.cli.args import non_negative_int, positive_int
 
 
 def register(sub) -> None:
@@ -28,7 +28,7 @@ def register(sub) -> None:
                    help="dexycb frame selection: all (default), alignsdf (right hand, every 5th frame, hand–object "
                         "distance <= 5 mm; needs --mano), svho (alignsdf, then --per-object random frames per object)")
     p.add_argument("--per-object", type=int, default=None, help="svho selection: frames per object (default 100)")
-    p.add_argument("--seed", type=int, default=None, help="svho selection: seed of the draw (default 0)")
+    p.add_argument("--seed", type=non_negative_int, default=None, help="svho selection: seed of the draw (default 0)")
     p.add_argument("--partial", action="store_true",
                    help="dexycb: use the split's subjects that are on disk (the others are listed), not an error")
     p.add_argument("--limit", type=positive_int, default=None, help="import only the first N kept frames")

@@ -6,7 +6,7 @@ clipped to ±trunc, plus grid metadata), atomically; frames already done are ski
 """
 from __future__ import annotations
 
-from hoi_core.cli.args import positive_int
+from hoi_core.cli.args import non_negative_int, positive_int
 
 import sys
 
@@ -39,7 +39,7 @@ def register(sub) -> None:
                    help="rendered dataset whose training frames supply grasps (repeatable)")
     p.add_argument("--n", type=positive_int, required=True, help="number of samples")
     p.add_argument("--res", type=int, default=64, help="grid resolution (default 64)")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=non_negative_int, default=0)
     p.add_argument("--categories", default="", help="comma-separated object categories (default: the ObMan ones)")
     p.add_argument("--template-split", default="train", help="split of the template frames (default train)")
     p.add_argument("--shard", default="0/1", metavar="i/n", help="write only samples with index %% n == i")

@@ -13,6 +13,8 @@
 """
 from __future__ import annotations
 
+from hoi_core.cli.args import non_negative_int
+
 import json
 import os
 
@@ -77,7 +79,7 @@ def register(sub) -> None:
     p.add_argument("--segmenter", default=None, help="image-only route: segmenter checkpoint (default: shipped)")
     p.add_argument("--keypoints", default=None, help="image-only route: keypoint checkpoint (default: shipped)")
     p.add_argument("--resolver", default=None, help="image-only route: hull resolver checkpoint (default: shipped)")
-    p.add_argument("--seed", type=int, default=3, help="scene seed (default 3)")
+    p.add_argument("--seed", type=non_negative_int, default=3, help="scene seed (default 3)")
     p.add_argument("--category", default="mug",
                    help="object category, unseen in training by default (mug)")
     p.add_argument("--size", type=int, default=256,

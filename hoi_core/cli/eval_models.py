@@ -1,7 +1,7 @@
 """``hoi eval ae`` (P-VQ-VAE autoencoding, the paper's Table 1) and ``hoi eval multiview`` (Fig. 5)."""
 from __future__ import annotations
 
-from hoi_core.cli.args import positive_int
+from hoi_core.cli.args import grid_res, non_negative_int, positive_int
 
 
 def _list(s: str) -> tuple:
@@ -20,9 +20,10 @@ def register(sub):
     p.add_argument("--out", required=True, help="folder for ae.md, ae.csv, ae.json")
     p.add_argument("--split", default="test", help="split to evaluate ('all' for every frame)")
     p.add_argument("--max-frames", type=positive_int, default=None)
-    p.add_argument("--res", type=int, default=None, help="output grid resolution (default: the input's)")
+    p.add_argument("--res", type=grid_res, default=None,
+                   help="output grid resolution, a multiple of 8 in 16..256 (default: the input's)")
     p.add_argument("--samples", type=int, default=30000, help="surface samples per mesh (protocol: 30000)")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=non_negative_int, default=0)
     p.set_defaults(func=cmd_ae)
     p = g.add_parser("multiview", help="1..8 random views, repeated; mean ± std (SVHO Fig. 5): image-only route and SVHO",
                      description="For 1..max-views views chosen at random per sample, repeated --repeats "
@@ -52,9 +53,9 @@ def register(sub):
                    help="comma-separated alignments: gf, hand-frame, world (default: all three; svho --wrist gt: gf,hand-frame)")
     p.add_argument("--split", default="test", help="split to evaluate ('all' for every frame)")
     p.add_argument("--max-frames", type=positive_int, default=None)
-    p.add_argument("--res", type=int, default=None, help="output grid resolution")
+    p.add_argument("--res", type=grid_res, default=None, help="output grid resolution, a multiple of 8 in 16..256")
     p.add_argument("--samples", type=int, default=30000, help="surface samples per mesh (protocol: 30000)")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=non_negative_int, default=0)
     p.set_defaults(func=cmd_multiview)
 
 

@@ -10,7 +10,7 @@ Output folder (written to a temporary sibling folder first, then moved into plac
 """
 from __future__ import annotations
 
-from hoi_core.cli.args import positive_int
+from hoi_core.cli.args import non_negative_int, positive_int
 
 import os
 
@@ -21,7 +21,7 @@ def register(sub) -> None:
     src.add_argument("--object", help="object mesh (OBJ, PLY, STL, OFF, GLB/glTF, .npz), metres unless --units")
     src.add_argument("--category", help="sample a procedural object of this category instead (seeded by --seed)")
     p.add_argument("--n", type=positive_int, default=5, help="number of grasps")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=non_negative_int, default=0)
     p.add_argument("--out", required=True, help="output folder")
     p.add_argument("--side", default="right", choices=["right", "left"])
     p.add_argument("--mano", default=None, help="MANO_RIGHT.pkl / MANO_LEFT.pkl to use instead of the built-in hand")

@@ -6,6 +6,7 @@ import math
 import os
 from pathlib import Path
 
+from hoi_core.cli.args import BETA_MAX, beta, non_negative_int
 from hoi_core.errors import InputError
 
 POSES = ("flat", "fist", "pinch", "spread", "tripod", "power", "random")
@@ -20,9 +21,9 @@ def register(sub):
                                  "it with the parameters and the 21 joints (manopth order).")
     p.add_argument("--pose", default="flat", choices=POSES, help="preset pose, or random within "
                    "the joint limits (default flat)")
-    p.add_argument("--seed", type=int, default=0, help="seed for --pose random (default 0)")
-    p.add_argument("--betas", type=float, nargs="+", metavar="B", default=None,
-                   help="10 shape parameters (default zeros)")
+    p.add_argument("--seed", type=non_negative_int, default=0, help="seed for --pose random (default 0)")
+    p.add_argument("--betas", type=beta, nargs="+", metavar="B", default=None,
+                   help=f"10 shape parameters in standard deviations, each within ±{BETA_MAX:g} (default zeros)")
     p.add_argument("--side", choices=("right", "left"), default="right")
     p.add_argument("--mano", type=Path, default=None,
                    help="use this MANO_RIGHT.pkl/MANO_LEFT.pkl instead of the built-in hand")

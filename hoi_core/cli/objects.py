@@ -1,7 +1,7 @@
 """``hoi objects``: sample procedural objects, list categories, repair user meshes."""
 from __future__ import annotations
 
-from hoi_core.cli.args import positive_int
+from hoi_core.cli.args import REMESH_RES, non_negative_int, positive_int, remesh_res
 
 import os
 
@@ -14,7 +14,7 @@ def register(sub) -> None:
     p.add_argument("--category", default="bottle",
                    help="a category (see `hoi objects list`), 'obman', 'unseen' or 'all'")
     p.add_argument("--n", type=positive_int, default=5, help="objects per category")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=non_negative_int, default=0)
     p.add_argument("--out", required=True, help="output folder")
     p.set_defaults(func=run_sample)
 
@@ -28,7 +28,8 @@ def register(sub) -> None:
     p.add_argument("--center", default="none", choices=["none", "bbox", "centroid", "ground"])
     p.add_argument("--scale-to", type=float, default=None, help="longest side in metres after scaling")
     p.add_argument("--remesh", default="auto", choices=["auto", "always", "never"])
-    p.add_argument("--res", type=int, default=96, help="voxels along the longest side when remeshing")
+    p.add_argument("--res", type=remesh_res, default=96,
+                   help=f"voxels along the longest side when remeshing ({REMESH_RES[0]}..{REMESH_RES[1]}, default 96)")
     p.set_defaults(func=run_repair)
 
 

@@ -9,6 +9,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from hoi_core.cli.args import grid_res
+
 
 def register(sub):
     p = sub.add_parser("reconstruct", help="reconstruct hand and object from the calibrated views of a frame",
@@ -31,7 +33,8 @@ def register(sub):
     p.add_argument("--checkpoint", default=None, help="SVHO checkpoint (default: the shipped svho_cpu)")
     p.add_argument("--side", default=None, choices=["right", "left"], help="hand side (default: scene.json, else right)")
     p.add_argument("--fusion", default="mean", help="svho: mean (paper Eq. 3), confidence, mask")
-    p.add_argument("--res", type=int, default=None, help="svho: output grid resolution (default: the autoencoder's)")
+    p.add_argument("--res", type=grid_res, default=None,
+                   help="svho: output grid resolution, a multiple of 8 in 16..256 (default: the autoencoder's)")
     p.add_argument("--decode", default="near", help="svho: near (coarse-to-fine near the surface) or dense")
     p.add_argument("--per-view", action="store_true", help="svho: also store each view's own reconstruction")
     p.add_argument("--texture", action="store_true",

@@ -5,7 +5,7 @@ See hoi_core/train/hull_bank.py (what a sample is, the shard layout) and hoi_cor
 """
 from __future__ import annotations
 
-from hoi_core.cli.args import positive_int
+from hoi_core.cli.args import non_negative_int, positive_float, positive_int, torch_device
 
 import sys
 
@@ -38,7 +38,7 @@ def register(sub) -> None:
                    help="rendered dataset whose training frames supply scenes (repeatable)")
     p.add_argument("--out", required=True, help="bank folder (bank.json, shards/shard_*.npz)")
     p.add_argument("--n", type=positive_int, required=True, help="number of samples")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=non_negative_int, default=0)
     p.add_argument("--res", type=int, default=64, help="grid resolution (default 64, the resolver's)")
     p.add_argument("--views", default="2,8", metavar="MIN,MAX", help="cameras per sample (default 2,8)")
     p.add_argument("--size", default="192,256", metavar="MIN,MAX", help="square image side in px (default 192,256)")
@@ -61,15 +61,15 @@ def register(sub) -> None:
     p.add_argument("--config", default="cpu", help="preset: cpu (default), tiny")
     p.add_argument("--set", action="append", metavar="KEY=VALUE", help="override one config field (repeatable)")
     p.add_argument("--steps", type=positive_int, default=1000, help="total optimisation steps (default 1000)")
-    p.add_argument("--batch", type=int, default=4)
-    p.add_argument("--lr", type=float, default=2e-3)
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--batch", type=positive_int, default=4)
+    p.add_argument("--lr", type=positive_float, default=2e-3)
+    p.add_argument("--seed", type=non_negative_int, default=0)
     p.add_argument("--val", type=int, default=16, help="samples held out for validation (default 16)")
     p.add_argument("--resume", action="store_true", help="continue the run in --out")
-    p.add_argument("--ckpt-every", type=int, default=100, help="write checkpoints (and validate) every N steps")
-    p.add_argument("--log-every", type=int, default=10)
-    p.add_argument("--device", default="auto", help="auto (cuda if available), cpu, cuda")
-    p.add_argument("--threads", type=int, default=0, help="torch CPU threads (0 = torch's default)")
+    p.add_argument("--ckpt-every", type=positive_int, default=100, help="write checkpoints (and validate) every N steps")
+    p.add_argument("--log-every", type=positive_int, default=10)
+    p.add_argument("--device", type=torch_device, default="auto", help="auto (cuda if available), cpu, cuda")
+    p.add_argument("--threads", type=non_negative_int, default=0, help="torch CPU threads (0 = torch's default)")
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(func=run_train_resolver)
 
@@ -96,9 +96,10 @@ def run_hull_bank(args) -> int:
 
 
 def run_train_resolver(args) -> int:
-    from hoi_core.cli.train import _overrides, _threads
+    from hoi_core.cli.train import _overrides, _threads, check_common
     from hoi_core.train.resolver import train_resolver
 
+    check_common(args)
     _threads(args.threads)
     r = train_resolver(args.bank, args.out, preset=args.config, steps=args.steps, batch=args.batch, lr=args.lr,
                        seed=args.seed, resume=args.resume, ckpt_every=args.ckpt_every, log_every=args.log_every,

@@ -1,7 +1,7 @@
 """``hoi train ae`` (P-VQ-VAE per part) and ``hoi train svho`` (the per-view classifier)."""
 from __future__ import annotations
 
-from hoi_core.cli.args import positive_int
+from hoi_core.cli.args import non_negative_int, positive_float, positive_int, torch_device
 
 import argparse
 import json
@@ -38,15 +38,15 @@ def _common_no_dataset(p: argparse.ArgumentParser, steps: int, batch: int = 8, l
     p.add_argument("--config", default="cpu", help="preset: cpu (default, sized for 2 CPU cores), paper, tiny")
     p.add_argument("--set", action="append", metavar="KEY=VALUE", help="override one config field (repeatable)")
     p.add_argument("--steps", type=positive_int, default=steps, help=f"total optimisation steps (default {steps})")
-    p.add_argument("--batch", type=int, default=batch)
-    p.add_argument("--lr", type=float, default=lr)
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--batch", type=positive_int, default=batch)
+    p.add_argument("--lr", type=positive_float, default=lr)
+    p.add_argument("--seed", type=non_negative_int, default=0)
     p.add_argument("--split", default="train", help="dataset split to train on ('all' for every frame)")
     p.add_argument("--resume", action="store_true", help="continue the run in --out")
-    p.add_argument("--ckpt-every", type=int, default=200, help="write checkpoints every N steps")
-    p.add_argument("--log-every", type=int, default=20)
-    p.add_argument("--device", default="auto", help="auto (cuda if available), cpu, cuda")
-    p.add_argument("--threads", type=int, default=0, help="torch CPU threads (0 = torch's default)")
+    p.add_argument("--ckpt-every", type=positive_int, default=200, help="write checkpoints every N steps")
+    p.add_argument("--log-every", type=positive_int, default=20)
+    p.add_argument("--device", type=torch_device, default="auto", help="auto (cuda if available), cpu, cuda")
+    p.add_argument("--threads", type=non_negative_int, default=0, help="torch CPU threads (0 = torch's default)")
     p.add_argument("--quiet", action="store_true")
 
 
@@ -97,6 +97,7 @@ def _threads(n):
 
 def cmd_ae(args) -> int:
     from hoi_core.train.ae import train_ae
+    check_common(args)
     _threads(args.threads)
     r = train_ae(args.dataset, args.part, args.out, preset=args.config, steps=args.steps, batch=args.batch,
                  lr=args.lr, seed=args.seed, split=None if args.split == "all" else args.split,
@@ -109,6 +110,7 @@ def cmd_ae(args) -> int:
 
 def cmd_svho(args) -> int:
     from hoi_core.train.svho import train_svho
+    check_common(args)
     _threads(args.threads)
     r = train_svho(args.dataset, args.ae_hand, args.ae_object, args.out, preset=args.config, steps=args.steps,
                    batch=args.batch, lr=args.lr, seed=args.seed, split=None if args.split == "all" else args.split,

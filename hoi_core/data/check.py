@@ -69,6 +69,8 @@ def _json(path, problems, where):
         problems.append(Problem("missing-file", where, f"{os.path.basename(path)} is missing"))
     except (OSError, ValueError) as e:
         problems.append(Problem("bad-json", where, f"{os.path.basename(path)}: {e}"))
+    except RecursionError:
+        problems.append(Problem("bad-json", where, f"{os.path.basename(path)}: JSON nested too deeply"))
     return None
 
 

@@ -269,8 +269,10 @@ def read_plan(root) -> dict:
             doc = json.load(f)
     except FileNotFoundError:
         raise PlanError(f"{path}: not found — no plan.json (run `hoi plan JOB.toml --out {root}` first)") from None
-    except (OSError, json.JSONDecodeError) as e:
+    except (OSError, ValueError) as e:   # ValueError: JSONDecodeError, UnicodeDecodeError
         raise PlanError(f"{path}: cannot read: {e}") from None
+    except RecursionError:
+        raise PlanError(f"{path}: cannot read: JSON nested too deeply") from None
     if not isinstance(doc, dict) or doc.get("format") != PLAN_FORMAT:
         fmt_ = doc.get("format") if isinstance(doc, dict) else None
         raise PlanError(f"{path}: not a {PLAN_FORMAT} file (format {fmt_!r})")

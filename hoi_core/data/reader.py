@@ -303,3 +303,5 @@ def _load_json(path):
         raise InputError(f"{path}: not found") from None
     except ValueError as e:
         raise InputError(f"{path}: not valid JSON: {e}") from None
+    except RecursionError:
+        raise InputError(f"{path}: not valid JSON: nested too deeply") from None

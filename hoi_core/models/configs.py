@@ -141,6 +141,7 @@ def _preset(presets, cls, what, preset_or_dict, overrides):
     else:
         cfg = cls(**_to_tuple(dict(preset_or_dict), cls))
     if overrides:
+        check_overrides(overrides, cls)
         cfg = dataclasses.replace(cfg, **_to_tuple(overrides, cls))
     return cfg.validate()
 
@@ -169,6 +170,65 @@ SVHO_PRESETS = {
 }
 
 
+def _kind(value, annotation: str) -> str | None:
+    """The kind of a config field's value ('an integer', ...), or None for a kind not checked here."""
+    if annotation == "bool" or isinstance(value, bool):
+        return "true or false"
+    if annotation == "int":
+        return "an integer"
+    if annotation == "float":
+        return "a finite number"
+    if annotation == "str":
+        return "a string"
+    return None
+
+
+def _fits(v, kind: str) -> bool:
+    import math
+    if kind == "true or false":
+        return isinstance(v, bool)
+    if kind == "an integer":
+        return isinstance(v, int) and not isinstance(v, bool)
+    if kind == "a finite number":
+        return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+    if kind == "a string":
+        return isinstance(v, str)
+    return True
+
+
+def check_overrides(overrides: dict, cls) -> None:
+    """``--set KEY=VALUE`` values must have the field's type (``--set K=abc`` used to reach torch as a string):
+    an :class:`InputError` names the key, the value and the type expected."""
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    for k, v in (overrides or {}).items():
+        f = fields.get(k)
+        if f is None:
+            raise InputError(f"--set {k}: not a {cls.__name__} field (known: {', '.join(sorted(fields))})")
+        ann = f.type if isinstance(f.type, str) else getattr(f.type, "__name__", "")
+        default = f.default if f.default is not dataclasses.MISSING else None
+        if ann == "tuple":
+            items = list(default) if isinstance(default, (tuple, list)) else []
+            kind = _kind(items[0], type(items[0]).__name__) if items else None
+            if not isinstance(v, (list, tuple)) or (kind and not all(_fits(x, kind) for x in v)):
+                plural = {"an integer": "integers", "a finite number": "finite numbers", "a string": "strings",
+                          "true or false": "booleans"}.get(kind, "values")
+                raise InputError(f"--set {k}={_show(v)}: {cls.__name__}.{k} expects a JSON list of {plural} "
+                                 f"(e.g. --set {k}={_show(items)})")
+            continue
+        kind = _kind(default, ann)
+        if kind and not _fits(v, kind):
+            raise InputError(f"--set {k}={_show(v)}: {cls.__name__}.{k} expects {kind} "
+                             f"(e.g. --set {k}={default!r})")
+
+
+def _show(v) -> str:
+    import json
+    try:
+        return json.dumps(v) if not isinstance(v, str) else v
+    except (TypeError, ValueError):
+        return repr(v)
+
+
 def _to_tuple(d: dict, cls) -> dict:
     out = {}
     names = {f.name: f for f in dataclasses.fields(cls)}
@@ -188,6 +248,7 @@ def pvqvae_config(preset_or_dict="cpu", **overrides) -> PVQVAEConfig:
     else:
         cfg = PVQVAEConfig(**_to_tuple(dict(preset_or_dict), PVQVAEConfig))
     if overrides:
+        check_overrides(overrides, PVQVAEConfig)
         cfg = dataclasses.replace(cfg, **_to_tuple(overrides, PVQVAEConfig))
     return cfg.validate()
 
@@ -200,6 +261,7 @@ def svho_config(preset_or_dict="cpu", **overrides) -> SVHOConfig:
     else:
         cfg = SVHOConfig(**_to_tuple(dict(preset_or_dict), SVHOConfig))
     if overrides:
+        check_overrides(overrides, SVHOConfig)
         cfg = dataclasses.replace(cfg, **_to_tuple(overrides, SVHOConfig))
     return cfg.validate()
 

@@ -97,6 +97,8 @@ def resolver_config(preset_or_dict="cpu", overrides: dict | None = None) -> Reso
         cfg = ResolverConfig(**{"residual": 0.0, **preset_or_dict})
     else:
         raise InputError(f"resolver config must be a preset name or a dict, got {type(preset_or_dict).__name__}")
+    from hoi_core.models.configs import check_overrides
+    check_overrides({k: v for k, v in (overrides or {}).items() if k != "hull_params"}, ResolverConfig)
     for k, v in (overrides or {}).items():
         if not hasattr(cfg, k):
             raise InputError(f"--set {k}: not a resolver config field")

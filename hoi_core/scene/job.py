@@ -430,4 +430,8 @@ def load_job(path) -> Job:
         raise JobError(f"{path}: cannot read: {e.strerror or e}") from None
     except tomllib.TOMLDecodeError as e:
         raise JobError(f"{path}: not valid TOML: {e}") from None
+    except UnicodeDecodeError as e:
+        raise JobError(f"{path}: not valid TOML: not UTF-8 text (byte {e.start})") from None
+    except RecursionError:
+        raise JobError(f"{path}: not valid TOML: nested too deeply") from None
     return parse_job(raw, path)

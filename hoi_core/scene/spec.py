@@ -379,6 +379,8 @@ def load(path, check_meshes: bool = False) -> dict:
             text = f.read()
     except OSError as e:
         raise SpecError("", f"cannot read: {e.strerror or e}", path) from None
+    except UnicodeDecodeError as e:
+        raise SpecError("", f"not valid JSON: not UTF-8 text (byte {e.start})", path) from None
 
     def _const(name):  # NaN / Infinity literals are not JSON; report them as a field error below
         return float(name.replace("-Infinity", "-inf").replace("Infinity", "inf"))
@@ -387,6 +389,8 @@ def load(path, check_meshes: bool = False) -> dict:
         raw = json.loads(text, parse_constant=_const)
     except json.JSONDecodeError as e:
         raise SpecError("", f"not valid JSON: {e}", path) from None
+    except RecursionError:
+        raise SpecError("", "not valid JSON: nested too deeply", path) from None
     try:
         spec = validate(raw)
     except SpecError as e:

@@ -44,8 +44,9 @@ def test_export_bad_arguments(tmp_path, capsys):
     assert e.value.code == 2 and "invalid choice: 'wave'" in capsys.readouterr().err
     assert main(["hand", "export", "--betas", "1", "2", "--out", out]) == 2
     assert "exactly 10 values, got 2" in capsys.readouterr().err
-    assert main(["hand", "export", "--betas", *(["0"] * 9), "nan", "--out", out]) == 2
-    assert "finite" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as e:   # refused by the --betas type, before anything runs
+        main(["hand", "export", "--betas", *(["0"] * 9), "nan", "--out", out])
+    assert e.value.code == 2 and "finite" in capsys.readouterr().err
     assert main(["hand", "export", "--out", str(tmp_path / "h.stl")]) == 2
     assert "--out must end in" in capsys.readouterr().err
     assert main(["hand", "export", "--mano", str(tmp_path / "no.pkl"), "--out", out]) == 2
