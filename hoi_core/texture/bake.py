@@ -150,22 +150,34 @@ def push_pull(color: np.ndarray, known: np.ndarray) -> np.ndarray:
     """Fill the texels where ``known`` is False from their neighbours: average the known ones down a
     pyramid (2x2 blocks, weighted by how many are known), then fill each level's holes from the
     coarser level, bilinearly upsampled. (H, W, C) float in, same out; known texels keep their value.
-    At full resolution only the unknown texels are interpolated."""
+    At full resolution only the unknown texels are interpolated (:func:`fill_unknown`)."""
     H, W, C = color.shape
     if known.all():
         return color
     if not known.any():
         raise InputError("push-pull needs at least one known texel")
-    c, w = color * known[..., None], known.astype(np.float32)
-    if H % 2 or W % 2:
-        c = np.pad(c, ((0, H % 2), (0, W % 2), (0, 0)))
-        w = np.pad(w, ((0, H % 2), (0, W % 2)))
-    c1 = c.reshape(c.shape[0] // 2, 2, c.shape[1] // 2, 2, C).sum((1, 3))
-    w1 = w.reshape(w.shape[0] // 2, 2, w.shape[1] // 2, 2).sum((1, 3))
-    out = color.copy()
-    ys, xs = np.nonzero(~known)
-    out[ys, xs] = _fill_at(_pyramid_fill(c1, w1), ys, xs).astype(color.dtype)
-    return out
+    pix = np.flatnonzero(known)
+    out = color.reshape(-1, C).copy()
+    rest, values = fill_unknown(pix, out[pix], H, W)
+    out[rest] = values.astype(color.dtype)
+    return out.reshape(H, W, C)
+
+
+def fill_unknown(pix: np.ndarray, values: np.ndarray, H: int, W: int):
+    """Push-pull from sparse known texels: ``pix`` flat indices (row-major, ``W`` columns) of the
+    known texels of an (H, W) image and their ``values`` (n, C). Returns the flat indices of the
+    other texels and their fill (m, C). The first pyramid level (2x2 block sums) is made by
+    bincount straight from the known texels, so no full-resolution array is built."""
+    H1, W1 = (H + 1) // 2, (W + 1) // 2
+    blk = (pix // W // 2) * W1 + (pix % W) // 2
+    C = values.shape[1]
+    c1 = np.stack([np.bincount(blk, values[:, ch], H1 * W1) for ch in range(C)], 1)
+    w1 = np.bincount(blk, minlength=H1 * W1).astype(np.float32)
+    known = np.zeros(H * W, bool)
+    known[pix] = True
+    rest = np.flatnonzero(~known)
+    fill = _pyramid_fill(c1.astype(np.float32).reshape(H1, W1, C), w1.reshape(H1, W1))
+    return rest, _fill_at(fill, rest // W, rest % W)
 
 
 def _pyramid_fill(c: np.ndarray, w: np.ndarray) -> np.ndarray:
@@ -192,17 +204,19 @@ def _pyramid_fill(c: np.ndarray, w: np.ndarray) -> np.ndarray:
     return fill
 
 
+def _taps(i: np.ndarray, nc: int):
+    """Bilinear taps of finer-level texel indices ``i`` into a level of ``nc`` texels, half the
+    resolution (texel centres aligned): the two coarse indices and the weight of the second."""
+    x = (i + 0.5) / 2 - 0.5
+    x0 = np.clip(np.floor(x).astype(np.int64), 0, nc - 1)
+    return x0, np.minimum(x0 + 1, nc - 1), np.clip(x - x0, 0, 1).astype(np.float32)
+
+
 def _fill_at(fill: np.ndarray, ys: np.ndarray, xs: np.ndarray) -> np.ndarray:
     """The half-resolution ``fill`` interpolated bilinearly at full-resolution texels (ys, xs)."""
-    hc, wc = fill.shape[:2]
-
-    def taps(i, nc):
-        x = (i + 0.5) / 2 - 0.5
-        x0 = np.clip(np.floor(x).astype(np.int64), 0, nc - 1)
-        return x0, np.minimum(x0 + 1, nc - 1), np.clip(x - x0, 0, 1).astype(np.float32)[:, None]
-
-    y0, y1, ay = taps(ys, hc)
-    x0, x1, ax = taps(xs, wc)
+    y0, y1, ay = _taps(ys, fill.shape[0])
+    x0, x1, ax = _taps(xs, fill.shape[1])
+    ay, ax = ay[:, None], ax[:, None]
     return ((fill[y0, x0] * (1 - ax) + fill[y0, x1] * ax) * (1 - ay)
             + (fill[y1, x0] * (1 - ax) + fill[y1, x1] * ax) * ay)
 
@@ -210,16 +224,9 @@ def _fill_at(fill: np.ndarray, ys: np.ndarray, xs: np.ndarray) -> np.ndarray:
 def _upsample(img: np.ndarray, h: int, w: int) -> np.ndarray:
     """Bilinear upsampling of a level to the next finer (h, w) (texel centres aligned), one axis
     at a time."""
-    hc, wc = img.shape[:2]
-
-    def taps(n, nc):
-        x = (np.arange(n) + 0.5) / 2 - 0.5
-        x0 = np.clip(np.floor(x).astype(np.int64), 0, nc - 1)
-        return x0, np.minimum(x0 + 1, nc - 1), np.clip(x - x0, 0, 1).astype(np.float32)
-
-    y0, y1, ay = taps(h, hc)
+    y0, y1, ay = _taps(np.arange(h), img.shape[0])
     rows = img[y0] * (1 - ay)[:, None, None] + img[y1] * ay[:, None, None]
-    x0, x1, ax = taps(w, wc)
+    x0, x1, ax = _taps(np.arange(w), img.shape[1])
     return rows[:, x0] * (1 - ax)[None, :, None] + rows[:, x1] * ax[None, :, None]
 
 
@@ -307,20 +314,13 @@ def bake(parts: dict, views: list, size: int = 1024, *, cos_min: float = 0.2, to
         color, seen, rejected = _blend(np.concatenate(ids), np.concatenate(srgb), np.concatenate(lin),
                                        np.concatenate(wts), len(pix), outlier)
         st.seen, st.rejected = int(seen.sum()), int(rejected)
-        # push-pull fill straight from the seen texels (their 2x2 block sums by bincount), written
-        # as sRGB bytes: seen texels keep their colour, the rest take the pyramid's
+        # seen texels keep their colour, the rest take the push-pull fill; written as sRGB bytes
         ps, cs = pix[seen], color[seen]
-        H1 = (S + 1) // 2
-        blk = (ps // S // 2) * H1 + (ps % S) // 2
-        c1 = np.stack([np.bincount(blk, cs[:, ch], H1 * H1) for ch in range(3)], 1).reshape(H1, H1, 3)
-        w1 = np.bincount(blk, minlength=H1 * H1).astype(np.float32).reshape(H1, H1)
         tex = np.empty((S * S, 3), np.uint8)
-        known = np.zeros(S * S, bool)
-        known[ps] = True
-        rest = np.nonzero(~known)[0]
         tex[ps] = linear_to_srgb_u8(cs)
+        rest, fill = fill_unknown(ps, cs, S, S)
         if len(rest):
-            tex[rest] = linear_to_srgb_u8(_fill_at(_pyramid_fill(c1.astype(np.float32), w1), rest // S, rest % S))
+            tex[rest] = linear_to_srgb_u8(fill)
         return tex.reshape(S, S, 3), st
 
     # the parts bake in parallel threads (numpy releases the GIL in its array loops)
