@@ -47,7 +47,7 @@ import time
 import numpy as np
 
 from hoi_core.data import format as fmt   # standard library only
-from render_jobs import compat
+from render_jobs import build, compat
 
 PART_IDS = {"hand": fmt.INSTANCE_HAND, "object": fmt.INSTANCE_OBJECT}
 MODES = ("texture", "flat")
@@ -81,32 +81,6 @@ def check_camera(cam: dict, where: str, modes=MODES) -> dict:
 
 
 # ----------------------------------------------------------------------------------------- scene
-def _mesh_object(name: str, mesh, pass_index: int):
-    import bpy
-
-    v = np.asarray(mesh.vertices, np.float32)
-    f = np.asarray(mesh.faces, np.int32)
-    me = bpy.data.meshes.new(name)
-    me.vertices.add(len(v))
-    me.vertices.foreach_set("co", v.ravel())
-    me.loops.add(f.size)
-    me.loops.foreach_set("vertex_index", f.ravel())
-    me.polygons.add(len(f))
-    me.polygons.foreach_set("loop_start", np.arange(0, f.size, 3, dtype=np.int32))
-    if not me.polygons[0].is_property_readonly("loop_total"):
-        me.polygons.foreach_set("loop_total", np.full(len(f), 3, dtype=np.int32))
-    me.update(calc_edges=True)
-    if mesh.uv is not None:
-        layer = me.uv_layers.new(name="UVMap")
-        layer.data.foreach_set("uv", np.asarray(mesh.uv, np.float32)[f].ravel())
-    me.polygons.foreach_set("use_smooth", np.zeros(len(f), bool))
-    me.validate(verbose=False)
-    ob = bpy.data.objects.new(name, me)
-    ob.pass_index = int(pass_index)
-    bpy.context.scene.collection.objects.link(ob)
-    return ob
-
-
 def _emission_material(name: str):
     """A material whose surface is one Emission shader (strength 1); returns (material, its
     emission node)."""
@@ -258,14 +232,17 @@ def render_views(result_dir, cameras: list[dict], out_dir, modes=("texture",), f
 
     scene = compat.reset_scene()
     configure(scene, samples, filter_type, filter_width, threads)
-    objs = {p: _mesh_object(p, m, PART_IDS[p]) for p, m in parts.items()}
+    id_mats = {p: flat_material(f"{p}_id", np.eye(3)[ID_CHANNEL[p]]) for p in parts}
+    # the renderer's own mesh builder (per-loop UVs from the split vertices), flat-shaded; each mode
+    # swaps the materials below
+    objs = {p: build.mesh_object(p, {"vertices": m.vertices, "faces": m.faces, "uv": m.uv}, np.eye(4),
+                                 id_mats[p], PART_IDS[p], smooth=False) for p, m in parts.items()}
     mats = {}
     for p in parts:
         if "texture" in modes:
             mats[(p, "texture")] = texture_material(f"{p}_texture", str(getattr(res, f"{p}_texture")))
         if "flat" in modes:
             mats[(p, "flat")] = flat_material(f"{p}_flat", flat[p])
-    id_mats = {p: flat_material(f"{p}_id", np.eye(3)[ID_CHANNEL[p]]) for p in parts}
     cam_obj = bpy.data.objects.new("camera", bpy.data.cameras.new("camera"))
     cam_obj.data.clip_start, cam_obj.data.clip_end = 1e-3, 1e3
     scene.collection.objects.link(cam_obj)
