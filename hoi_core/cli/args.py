@@ -48,6 +48,14 @@ def positive_float(text: str) -> float:
     return v
 
 
+def non_negative_float(text: str) -> float:
+    """A noise amplitude (``--jitter``, ``--theta-jitter``): a finite number >= 0."""
+    v = _float(text)
+    if v < 0:
+        raise argparse.ArgumentTypeError(f"must be >= 0, got {text}")
+    return v
+
+
 def int_range(lo: int, hi: int, multiple: int = 1):
     """An argparse type for an integer in [lo, hi] (and a multiple of ``multiple``): grid resolutions,
     where 0 divides by zero and a huge value exhausts memory."""

@@ -1,5 +1,6 @@
 """``hoi dataset sdf DIR --res 64``: hand and object TSDFs in the hand-frame grid for every frame;
-``hoi dataset sdf-bank``: synthetic TSDF pairs for autoencoder training (hoi_core.train.sdf_bank).
+``hoi dataset sdf-bank``: synthetic TSDF pairs for autoencoder training (hoi_core.train.sdf_bank);
+``hoi dataset sdf-samples``: exact object SDF samples per frame (iHOI's targets, hoi_core.geometry.sdf_samples).
 
 Writes ``frames/<id>/sdf_<res>.npz`` (arrays ``hand``, ``object`` (R,R,R) float32, negative inside,
 clipped to ±trunc, plus grid metadata), atomically; frames already done are skipped.
@@ -28,6 +29,18 @@ def register(sub) -> None:
     p.add_argument("--overwrite", action="store_true", help="recompute frames that already have the file")
     p.set_defaults(func=run_sdf)
 
+    p = g.add_parser("sdf-samples", help="exact object SDF samples per frame in the hand frame (iHOI targets)",
+                     description="For every frame in DIR/frames, sample N points around the object (95 % in the "
+                                 "2 cm band around its surface, 5 % uniform on the hand grid), compute their exact "
+                                 "signed distances to meshes/object.ply in the hand frame and write "
+                                 "frames/<id>/sdf_samples_<N>.npz (hoi_core/geometry/sdf_samples.py). Frames "
+                                 "already done are skipped; failed frames are counted and listed.")
+    p.add_argument("dir", help="dataset folder (with frames/)")
+    p.add_argument("--n", type=positive_int, default=20000, help="samples per frame (default 20000)")
+    p.add_argument("--split", default="all", help="only frames of this split (default all)")
+    p.add_argument("--overwrite", action="store_true", help="recompute frames that already have the file")
+    p.set_defaults(func=run_samples)
+
     p = g.add_parser("sdf-bank", help="synthetic hand/object TSDFs for autoencoder training (no rendering)",
                      description="Write N hand/object TSDF pairs in the hand-frame grid, each from a seeded "
                                  "perturbation of a training frame's grasp (hand pose + noise or a pose drawn "
@@ -53,6 +66,19 @@ def run_sdf(args) -> int:
     rep = process_dataset(args.dir, res=args.res, trunc=args.trunc, sign=args.sign,
                           overwrite=args.overwrite, progress=True)
     print(f"sdf_{args.res}: {rep['done']} written, {rep['skipped']} already done, "
+          f"{len(rep['failed'])} failed (of {rep['frames']} frames)")
+    for fid, reason in rep["failed"][:20]:
+        print(f"  failed {fid}: {reason}", file=sys.stderr)
+    return 1 if rep["failed"] else 0
+
+
+def run_samples(args) -> int:
+    from hoi_core.geometry.sdf_samples import process_dataset
+    from hoi_core.train.datasets import list_frames
+
+    rep = process_dataset(list_frames(args.dir, None if args.split == "all" else args.split), n=args.n,
+                          overwrite=args.overwrite, progress=True)
+    print(f"sdf_samples_{args.n}: {rep['done']} written, {rep['skipped']} already done, "
           f"{len(rep['failed'])} failed (of {rep['frames']} frames)")
     for fid, reason in rep["failed"][:20]:
         print(f"  failed {fid}: {reason}", file=sys.stderr)

@@ -1,4 +1,5 @@
-"""``hoi eval ae`` (P-VQ-VAE autoencoding, the paper's Table 1) and ``hoi eval multiview`` (Fig. 5)."""
+"""``hoi eval ae`` (P-VQ-VAE autoencoding, the paper's Table 1), ``hoi eval multiview`` (Fig. 5) and
+``hoi eval ihoi`` (the iHOI protocol)."""
 from __future__ import annotations
 
 from hoi_core.cli.args import grid_res, non_negative_int, positive_int
@@ -57,6 +58,27 @@ def register(sub):
     p.add_argument("--samples", type=int, default=30000, help="surface samples per mesh (protocol: 30000)")
     p.add_argument("--seed", type=non_negative_int, default=0)
     p.set_defaults(func=cmd_multiview)
+    p = g.add_parser("ihoi", help="iHOI protocol (object in the hand frame, no alignment): hand sources, ablations, SVHO",
+                     description="Object CD (cm²), F@5mm, F@10mm in the hand frame without alignment (iHOI) for "
+                                 "seeded view subsets of each test frame: every --checkpoint (embedding ablations), "
+                                 "every hand source (--hand gt,noisy,estimate: the thesis's Table 4.5), with and "
+                                 "without the hull carving (2+ views), SVHO beside them (docs/ihoi.md).")
+    p.add_argument("--dataset", required=True)
+    p.add_argument("--checkpoint", action="append", metavar="[NAME=]PATH",
+                   help="iHOI checkpoint, repeatable for ablations (default: the shipped ihoi_cpu)")
+    p.add_argument("--hand", default="gt,noisy,estimate", help="comma-separated hand sources: gt, noisy, estimate")
+    p.add_argument("--views", default="1", metavar="1,4,8", help="view counts (default 1: single-view iHOI)")
+    p.add_argument("--per-frame", type=positive_int, default=2, help="view subsets per frame and view count (default 2)")
+    p.add_argument("--no-svho", action="store_true", help="leave out the SVHO rows")
+    p.add_argument("--no-carve", action="store_true", help="leave out the hull-carved rows (2+ views)")
+    p.add_argument("--no-refine", action="store_true", help="skip the refinement's penetration columns")
+    p.add_argument("--out", required=True, help="folder for ihoi.{md,csv,json}")
+    p.add_argument("--split", default="test", help="split to evaluate ('all' for every frame)")
+    p.add_argument("--max-frames", type=positive_int, default=None)
+    p.add_argument("--res", type=grid_res, default=64, help="SDF grid resolution (default 64)")
+    p.add_argument("--samples", type=int, default=30000, help="surface samples per mesh (protocol: 30000)")
+    p.add_argument("--seed", type=non_negative_int, default=0)
+    p.set_defaults(func=cmd_ihoi)
 
 
 def cmd_ae(args) -> int:
@@ -98,3 +120,21 @@ def _counts(spec):
     except ValueError:
         from hoi_core.errors import InputError
         raise InputError(f"--views {spec!r}: expected comma-separated integers, e.g. 1,2,4,8") from None
+
+
+def cmd_ihoi(args) -> int:
+    from hoi_core.errors import InputError
+    from hoi_core.infer.evaluation_ihoi import eval_ihoi
+    if args.samples < 1000:
+        raise InputError(f"--samples {args.samples}: use at least 1000 (the protocol uses 30000)")
+    ckpts = {}
+    for i, item in enumerate(args.checkpoint or []):
+        name, _, path = item.rpartition("=")
+        name = name or ("ihoi" if i == 0 else f"ihoi{i}")
+        if name in ckpts:
+            raise InputError(f"--checkpoint {item}: the name {name!r} is used twice")
+        ckpts[name] = path
+    eval_ihoi(args.dataset, args.out, ckpts or None, _list(args.hand), _counts(args.views) or [1], args.per_frame,
+              None if args.split == "all" else args.split, args.max_frames, not args.no_carve, not args.no_svho,
+              not args.no_refine, args.res, args.samples, args.seed)
+    return 0

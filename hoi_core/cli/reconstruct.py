@@ -20,8 +20,9 @@ def register(sub):
     p.add_argument("frame", metavar="FRAME_DIR", help="a frame folder holding views/<vv>/rgb.png and camera.json")
     p.add_argument("--out", default=None, help="result folder to write (default ./result-<FRAME_DIR name>)")
     p.add_argument("--views", default=None, help="comma-separated views, e.g. 0,2,5 (default: all)")
-    p.add_argument("--method", default=None, choices=["image-only", "svho"],
-                   help="image-only (default) or svho (the SVHO code classifier)")
+    p.add_argument("--method", default=None, choices=["image-only", "svho", "ihoi"],
+                   help="image-only (default), svho (the SVHO code classifier) or ihoi (object SDF conditioned "
+                        "on the fitted hand; works from 1 view, docs/ihoi.md)")
     p.add_argument("--wrist", default="estimate", choices=["estimate", "gt"],
                    help="estimate (default: from the images) or gt (the frame's annotated wTh: SVHO's protocol; "
                         "implies --method svho unless --method is given)")
@@ -30,7 +31,11 @@ def register(sub):
     p.add_argument("--segmenter", default=None, help="segmenter checkpoint (default: shipped)")
     p.add_argument("--keypoints", default=None, help="keypoint checkpoint (default: shipped)")
     p.add_argument("--resolver", default=None, help="hull resolver checkpoint (default: shipped)")
-    p.add_argument("--checkpoint", default=None, help="SVHO checkpoint (default: the shipped svho_cpu)")
+    p.add_argument("--checkpoint", default=None,
+                   help="SVHO checkpoint (--method svho/image-only; default: the shipped svho_cpu) or iHOI checkpoint "
+                        "(--method ihoi; default: the shipped ihoi_cpu)")
+    p.add_argument("--no-carve", action="store_true", help="ihoi: do not carve the SDF by the views' hull (2+ views)")
+    p.add_argument("--no-refine", action="store_true", help="ihoi: skip the hand refinement against the object SDF")
     p.add_argument("--side", default=None, choices=["right", "left"], help="hand side (default: scene.json, else right)")
     p.add_argument("--fusion", default="mean", help="svho: mean (paper Eq. 3), confidence, mask")
     p.add_argument("--res", type=grid_res, default=None,
@@ -53,7 +58,16 @@ def cmd_reconstruct(args) -> int:
     if args.texture:   # before minutes of reconstruction
         from hoi_core.texture.atlas import check_size
         check_size(args.texture_size, "--texture-size")
-    if method == "svho":
+    if method != "ihoi" and (args.no_carve or args.no_refine):
+        raise InputError("--no-carve and --no-refine apply to --method ihoi only")
+    if method == "ihoi":
+        from hoi_core.infer.ihoi import reconstruct_ihoi
+        if args.object_mode or args.per_view or args.decode != "near" or args.fusion != "mean":
+            raise InputError("--object, --per-view, --decode and --fusion do not apply to --method ihoi")
+        result, details = reconstruct_ihoi(args.frame, views=args.views, checkpoint=args.checkpoint, wrist=args.wrist,
+                                           side=args.side, carve=not args.no_carve, refine=not args.no_refine,
+                                           res=args.res or 64, segmenter=args.segmenter, keypoints=args.keypoints)
+    elif method == "svho":
         from hoi_core.infer.reconstruct import reconstruct_frame
         from hoi_core.models.weights import path as shipped
         if args.wrist != "gt":
@@ -87,14 +101,15 @@ def cmd_reconstruct(args) -> int:
 
 
 def _masks(details, result) -> dict | None:
-    """The image-only route's segmentation per view (hand, object) to narrow the bake; None for SVHO."""
+    """The 2D segmentation per view (hand, object) to narrow the bake (image-only, iHOI); None for SVHO."""
     p2d = details.get("views2d") if isinstance(details, dict) else None
     if p2d is None:
         return None
     from hoi_core.models.segmenter import CLASS_NAMES
 
     out = {}
-    for v, probs in zip(result.views, p2d.probs):
+    # the views the 2D networks ran on (iHOI's result may leave out a view whose camera misses the grid)
+    for v, probs in zip(details.get("views") or result.views, p2d.probs):
         lab = probs.argmax(-1)
         out[v.name] = {"hand": lab == CLASS_NAMES.index("hand"), "object": lab == CLASS_NAMES.index("object")}
     return out

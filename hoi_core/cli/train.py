@@ -1,7 +1,7 @@
 """``hoi train ae`` (P-VQ-VAE per part) and ``hoi train svho`` (the per-view classifier)."""
 from __future__ import annotations
 
-from hoi_core.cli.args import non_negative_int, positive_float, positive_int, torch_device
+from hoi_core.cli.args import non_negative_float, non_negative_int, positive_float, positive_int, torch_device
 
 import argparse
 import json
@@ -71,7 +71,7 @@ def check_common(args) -> None:
 
 def register(sub):
     from hoi_core.cli.main import group
-    g = group(sub, "train", "train the models (P-VQ-VAE autoencoders, SVHO classifier)")
+    g = group(sub, "train", "train the models (P-VQ-VAE autoencoders, SVHO classifier, iHOI)")
     p = g.add_parser("ae", help="train a P-VQ-VAE on one part's TSDFs",
                      description="Train the patchwise VQ-VAE on frames/*/sdf_<res>.npz of one part.")
     _common(p, 2000)
@@ -87,6 +87,24 @@ def register(sub):
     p.add_argument("--crop-jitter", type=float, default=0.0,
                    help="random crop scale/shift around the grid, as a fraction of the crop (0 = off; 0.1 typical)")
     p.set_defaults(func=cmd_svho)
+    p = g.add_parser("ihoi", help="train iHOI (object SDF from image crops + hand articulation)",
+                     description="Train the iHOI network on rendered views: exact object SDF samples per frame "
+                                 "(computed once, frames/<id>/sdf_samples_<n>.npz), the annotated hand with "
+                                 "articulation and wrist noise, crop and colour augmentation (docs/ihoi.md).")
+    p.add_argument("--dataset", required=True, action="append", help="rendered dataset folder (repeatable)")
+    _common_no_dataset(p, 4000, lr=5e-4)
+    p.add_argument("--init", metavar="CKPT", help="fine-tune from an iHOI checkpoint (its config is used)")
+    p.add_argument("--backbone", help="optional torchvision-format resnet18 weights (.safetensors; --set resnet_width=64)")
+    p.add_argument("--samples", type=positive_int, default=20000, help="SDF samples per frame (default 20000)")
+    p.add_argument("--jitter", type=non_negative_float, default=0.25, help="colour jitter amplitude (0 = off)")
+    p.add_argument("--crop-jitter", type=non_negative_float, default=0.1, help="crop scale/shift jitter (0 = off)")
+    p.add_argument("--theta-jitter", type=non_negative_float, default=0.1,
+                   help="articulation noise: U(±x) rad per joint angle (iHOI: 0.1)")
+    p.add_argument("--wrist-rot-deg", type=non_negative_float, default=5.0,
+                   help="wrist-frame noise: rotation σ per axis in degrees (default 5)")
+    p.add_argument("--wrist-trans", type=non_negative_float, default=0.01,
+                   help="wrist-frame noise: translation σ per axis in metres (default 0.01)")
+    p.set_defaults(func=cmd_ihoi)
 
 
 def _threads(n):
@@ -117,5 +135,19 @@ def cmd_svho(args) -> int:
                    resume=args.resume, ckpt_every=args.ckpt_every, log_every=args.log_every, device=args.device,
                    backbone=args.backbone, overrides=_overrides(args.set), jitter=args.jitter,
                    crop_jitter=args.crop_jitter, quiet=args.quiet, init=args.init)
+    print(f"checkpoint: {r['checkpoint']} (step {r['step']})")
+    return 0
+
+
+def cmd_ihoi(args) -> int:
+    from hoi_core.train.ihoi import train_ihoi
+    check_common(args)
+    _threads(args.threads)
+    r = train_ihoi(args.dataset, args.out, preset=args.config, steps=args.steps, batch=args.batch, lr=args.lr,
+                   seed=args.seed, split=None if args.split == "all" else args.split, resume=args.resume,
+                   ckpt_every=args.ckpt_every, log_every=args.log_every, device=args.device, backbone=args.backbone,
+                   overrides=_overrides(args.set), jitter=args.jitter, crop_jitter=args.crop_jitter,
+                   theta_jitter=args.theta_jitter, wrist_rot_deg=args.wrist_rot_deg, wrist_trans=args.wrist_trans,
+                   n_samples=args.samples, quiet=args.quiet, init=args.init)
     print(f"checkpoint: {r['checkpoint']} (step {r['step']})")
     return 0

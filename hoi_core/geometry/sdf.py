@@ -616,3 +616,34 @@ def tsdf_reference(vertices, faces, grid: GridSpec, trunc: float = DEFAULT_TRUNC
     d = exact_unsigned_distance(p, v, f)
     ins = inside_mask(v, f, p, method=sign)
     return np.clip(np.where(ins, -d, d), -trunc, trunc).astype(np.float32).reshape(grid.shape)
+
+
+def points_sdf(vertices, faces, points, rho: float = 0.001, k: int = 8, sign: str = "auto") -> np.ndarray:
+    """Signed distance (N,) float64 of arbitrary points to a mesh, negative inside (untruncated).
+
+    Candidate faces are those of the ``k`` nearest lattice samples (:func:`lattice_samples`, covering
+    radius ``rho`` metres); each point's value is the exact distance to the best candidate face, so it
+    is never below the true distance and at most ``rho`` above it (exact to float precision for
+    almost every point: the tests compare with :func:`exact_unsigned_distance`). Sign: ``inside_mask``
+    (``"auto"``: ray parity for watertight meshes, winding number otherwise).
+    """
+    from scipy.spatial import cKDTree
+
+    v, f = _check_mesh(vertices, faces)
+    p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    if len(p) == 0:
+        return np.zeros(0)
+    if not np.isfinite(p).all():
+        raise InputError("points_sdf: points must be finite")
+    if not (np.isfinite(rho) and rho > 0):
+        raise InputError(f"points_sdf: rho must be a positive length, got {rho}")
+    samples, sid = lattice_samples(v, f, float(rho))
+    k = int(min(max(1, k), len(samples)))
+    _, nn = cKDTree(samples).query(p, k=k)
+    nn = np.asarray(nn).reshape(len(p), k)
+    fid = sid[nn]                                                    # (N, k) candidate faces
+    F = _Faces(v, f)
+    d2 = F.sqdist(np.repeat(p, k, axis=0), fid.reshape(-1)).reshape(len(p), k)
+    d = np.sqrt(d2.min(axis=1))
+    inside = inside_mask(v, f, p, method="auto" if sign == "auto" else sign)
+    return np.where(inside, -d, d)

@@ -183,13 +183,28 @@ def estimate(est: Estimator, views: list[ViewData], p2d: Views2D, subset=None, s
     Returns {"fit": HandFit, "triangulation", "wTh", "hand" (v_h, f), "object" (MeshResult, hand frame),
     "object_tsdf", "hull", "stages" {name: MeshResult} (the ablation meshes), "timings"}.
     """
-    from hoi_core.estimate.handfit import fit_hand
-    from hoi_core.estimate.triangulate import triangulate
     from hoi_core.hand.frames import inverse
 
     if object_mode not in OBJECT_MODES:
         raise InputError(f"--object {object_mode!r}: choose one of {', '.join(OBJECT_MODES)}")
     sel = list(range(len(views))) if subset is None else list(subset)
+    vs = [views[i] for i in sel]
+    fit, tri, timings = fit_hand_views(est, views, p2d, sel, side, fit_steps)
+    wTh = np.asarray(wTh_gt, dtype=np.float64) if wTh_gt is not None else fit.wTh
+    hTw = inverse(wTh)
+    hand_h = (fit.vertices_w @ hTw[:3, :3].T + hTw[:3, 3], np.asarray(fit.faces, np.int64))
+    obj = object_from_views(est, vs, [p2d.probs[i] for i in sel], fit, wTh, object_mode, hull_res)
+    timings.update(obj.pop("timings"))
+    return {"fit": fit, "triangulation": tri, "wTh": wTh, "hand": hand_h, "timings": timings, **obj}
+
+
+def fit_hand_views(est: Estimator, views: list[ViewData], p2d: Views2D, sel: list[int], side: str = "right",
+                   fit_steps=None):
+    """The hand model fitted to the 2D predictions of views ``sel``: triangulated joints (2+ views),
+    every view's keypoints and hand silhouette. Returns (HandFit, Triangulation | None, timings)."""
+    from hoi_core.estimate.handfit import fit_hand
+    from hoi_core.estimate.triangulate import triangulate
+
     if not sel:
         raise InputError("0 views selected")
     vs = [views[i] for i in sel]
@@ -217,14 +232,8 @@ def estimate(est: Estimator, views: list[ViewData], p2d: Views2D, subset=None, s
                        steps=fit_steps)
     else:
         fit = fit_hand(model, fviews, prior=est.prior, steps=fit_steps)
-    t2 = time.perf_counter()
-    timings["fit_s"] = t2 - t1
-    wTh = np.asarray(wTh_gt, dtype=np.float64) if wTh_gt is not None else fit.wTh
-    hTw = inverse(wTh)
-    hand_h = (fit.vertices_w @ hTw[:3, :3].T + hTw[:3, 3], np.asarray(fit.faces, np.int64))
-    obj = object_from_views(est, vs, [p2d.probs[i] for i in sel], fit, wTh, object_mode, hull_res)
-    timings.update(obj.pop("timings"))
-    return {"fit": fit, "triangulation": tri, "wTh": wTh, "hand": hand_h, "timings": timings, **obj}
+    timings["fit_s"] = time.perf_counter() - t1
+    return fit, tri, timings
 
 
 def object_from_views(est: Estimator, vs, probs, fit, wTh, object_mode: str, hull_res: int = 96) -> dict:

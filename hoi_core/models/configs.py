@@ -121,6 +121,42 @@ class KeypointConfig:
         return self
 
 
+@dataclass
+class IHOIConfig:
+    """iHOI (thesis ch. 4): pixel-aligned image features + articulation embedding → object SDF."""
+    image_size: int = 128            # square crop around the projected hand-frame grid (as SVHO)
+    resnet_width: int = 16           # ResNet-18 base width (64 = torchvision layout, loads its weights)
+    feat_layers: tuple = (1, 2, 3)   # stages sampled at the query's pixel
+    feat_dim: int = 64               # pixel feature after the linear reduction; the global feature is added
+    pe_freqs: int = 6                # sinusoidal frequencies of the point's position (iHOI: 10)
+    embed: str = "joints"            # joints (48-D joint-frame coords) | theta (raw 45-D pose) | none
+    hidden: int = 128                # decoder MLP width (iHOI: 512)
+    layers: int = 5                  # decoder linear layers before the output (iHOI: 8)
+    skip: int = 2                    # the decoder input is concatenated again before this layer (iHOI: 4)
+    trunc: float = 0.02              # SDF clamp in metres (iHOI's released loss: ±0.1 of 0.2 m)
+    mask_weight: float = 0.5         # auxiliary 4-class mask (bg, hand, object, distractor) CE weight
+    n_points: int = 1024             # SDF samples per training sample and step
+    train_views: int = 3             # up to this many views fused per training sample (half the samples: 1)
+    vis_eps: float = 0.05            # view weight floor in the fusion (visibility = 1 − p(distractor))
+    grid_center: tuple = (0.06, 0.0, -0.03)
+    grid_side: float = 0.32
+
+    def validate(self) -> "IHOIConfig":
+        if self.image_size % 32:
+            raise InputError(f"ihoi config: image_size {self.image_size} must be a multiple of 32")
+        if not set(self.feat_layers) <= {1, 2, 3, 4} or not self.feat_layers:
+            raise InputError("ihoi config: feat_layers must be a non-empty subset of 1..4")
+        if self.embed not in ("joints", "theta", "none"):
+            raise InputError(f"ihoi config: embed {self.embed!r}: choose joints, theta or none")
+        if self.layers < 2 or not 0 < self.skip < self.layers:
+            raise InputError(f"ihoi config: need layers >= 2 and 0 < skip < layers (got {self.layers}, {self.skip})")
+        if min(self.resnet_width, self.feat_dim, self.hidden, self.n_points, self.train_views) < 1:
+            raise InputError("ihoi config: widths, n_points and train_views must be >= 1")
+        if not self.trunc > 0:
+            raise InputError("ihoi config: trunc must be > 0")
+        return self
+
+
 SEGMENTER_PRESETS = {
     "cpu": SegmenterConfig(),
     "paper": SegmenterConfig(image_size=512, width=64, dec_channels=128, fine_channels=32),
@@ -168,6 +204,20 @@ SVHO_PRESETS = {
     "paper": SVHOConfig(image_size=224, resnet_width=64, feat_dim=128, head_channels=256),
     "tiny": SVHOConfig(image_size=64, resnet_width=16, feat_dim=32, head_channels=32, head_layers=1),
 }
+
+
+IHOI_PRESETS = {
+    "cpu": IHOIConfig(),
+    # the thesis / released code's sizes (ResNet-34 there; the project's ResNet-18 at full width here)
+    "paper": IHOIConfig(image_size=224, resnet_width=64, feat_dim=256, pe_freqs=10, hidden=512, layers=8,
+                        skip=4, n_points=4096),
+    "tiny": IHOIConfig(image_size=64, resnet_width=8, feat_dim=16, pe_freqs=2, hidden=32, layers=3, skip=1,
+                       n_points=256, train_views=2),
+}
+
+
+def ihoi_config(preset_or_dict="cpu", **overrides) -> IHOIConfig:
+    return _preset(IHOI_PRESETS, IHOIConfig, "ihoi", preset_or_dict, overrides)
 
 
 def _kind(value, annotation: str) -> str | None:

@@ -58,8 +58,9 @@ def cell_points_h(n: int, q: int, center, side) -> torch.Tensor:
 
 
 def project(points_h: torch.Tensor, cTh: torch.Tensor, K: torch.Tensor):
-    """points (P, 3) hand frame, cTh (B, 4, 4), K (B, 3, 3) → uv (B, P, 2) pixels, z (B, P) metres."""
-    pc = points_h[None] @ cTh[:, :3, :3].transpose(1, 2) + cTh[:, None, :3, 3]
+    """points (P, 3) or (B, P, 3) hand frame, cTh (B, 4, 4), K (B, 3, 3) → uv (B, P, 2) pixels, z (B, P) metres."""
+    ph = points_h if points_h.ndim == 3 else points_h[None]
+    pc = ph @ cTh[:, :3, :3].transpose(1, 2) + cTh[:, None, :3, 3]
     z = pc[..., 2]
     uvw = pc @ K.transpose(1, 2)
     uv = uvw[..., :2] / uvw[..., 2:3].clamp_min(1e-6)
@@ -68,14 +69,15 @@ def project(points_h: torch.Tensor, cTh: torch.Tensor, K: torch.Tensor):
 
 def crop_to_grid(image: np.ndarray, K: np.ndarray, cTh: np.ndarray, size: int,
                  center=(0.06, 0.0, -0.03), side: float = 0.32, mask: np.ndarray | None = None,
-                 margin: float = 1.05, where: str = "view", shift=(0.0, 0.0)):
+                 margin: float = 1.05, where: str = "view", shift=(0.0, 0.0), remap=None):
     """Square crop around the projection of the hand-frame grid cube, resampled to size × size.
 
     image (H, W, 3) uint8, K (3, 3), cTh (4, 4). Returns (crop float32 (3, S, S) in [0, 1], K_crop,
     mask_crop int64 (S, S) or None). Pixels outside the image are black (mask: background).
     ``margin`` scales the crop about the cube's projection and ``shift`` moves its centre by that
     fraction of the crop's half-width (training augmentation; K_crop follows, so pixel-aligned
-    features stay exact).
+    features stay exact). ``remap`` maps the renderer's mask labels to the model's classes
+    (default :func:`remap_mask`, 3 classes).
     """
     img = np.asarray(image)
     if img.ndim != 3 or img.shape[2] not in (3, 4):
@@ -108,7 +110,7 @@ def crop_to_grid(image: np.ndarray, K: np.ndarray, cTh: np.ndarray, size: int,
         m = np.asarray(mask)
         if m.shape[:2] != (H, W):
             raise InputError(f"{where}: mask shape {m.shape[:2]} differs from image shape {(H, W)}")
-        lab = torch.from_numpy(remap_mask(m).astype(np.float32))[None, None]
+        lab = torch.from_numpy((remap or remap_mask)(m).astype(np.float32))[None, None]
         mcrop = F.grid_sample(lab, grid, mode="nearest", padding_mode="zeros",
                               align_corners=False)[0, 0].round().long()
     return crop.numpy(), K_crop, (None if mcrop is None else mcrop.numpy())

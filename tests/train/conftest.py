@@ -111,7 +111,8 @@ def make_dataset(root: Path, n_frames: int = 4) -> Path:
         for name, m in (("hand", sm), ("object", bm)):
             vw = m.vertices @ wTh[:3, :3].T + wTh[:3, 3]
             write_ply(fd / "meshes" / f"{name}.ply", vw, m.faces)
-        ann = {"hand": {"wTh": wTh.tolist()}}
+        ann = {"hand": {"wTh": wTh.tolist(), "side": "right", "hand_pose": [0.0] * 45, "betas": [0.0] * 10,
+                        "joints3d_world": [wTh[:3, 3].tolist()] * 21}}
         (fd / "annotations.json").write_text(json.dumps(ann))
         (fd / "scene.json").write_text(json.dumps({"id": fid, "hand": {"side": "right", "wTh": wTh.tolist()}}))
         centre_w = wTh[:3, :3] @ np.array([0.06, 0.0, -0.03]) + wTh[:3, 3]

@@ -1,7 +1,8 @@
 """The shipped model weights (safetensors); a package so the files install with the wheel.
 
 ``path(name)`` gives the file of a shipped model: ``svho`` (svho_cpu.safetensors), ``segmenter``,
-``keypoints`` (the 2D networks of the image-only reconstruction) and ``resolver`` (the hull resolver).
+``keypoints`` (the 2D networks of the image-only reconstruction), ``resolver`` (the hull resolver) and
+``ihoi`` (the iHOI object-SDF network, docs/ihoi.md).
 """
 from __future__ import annotations
 
@@ -11,7 +12,8 @@ from hoi_core.errors import InputError
 
 HERE = Path(__file__).resolve().parent
 FILES = {"svho": "svho_cpu.safetensors", "segmenter": "segmenter_cpu.safetensors",
-         "keypoints": "keypoints_cpu.safetensors", "resolver": "resolver_cpu.safetensors"}
+         "keypoints": "keypoints_cpu.safetensors", "resolver": "resolver_cpu.safetensors",
+         "ihoi": "ihoi_cpu.safetensors"}
 
 
 def path(name: str) -> Path:
