@@ -49,21 +49,45 @@ def _wrist_poll(self, obj):
     return obj.type in ("EMPTY", "ARMATURE")
 
 
+# the panel's Method -> ``hoi reconstruct --method``
+RECONSTRUCT_METHODS = {"IMAGE_ONLY": "image-only", "IHOI": "ihoi", "SVHO": "svho"}
+
+
 class HOI_PG_reconstruct(bpy.types.PropertyGroup):
+    method: EnumProperty(
+        name="Method",
+        items=[("IMAGE_ONLY", "Image only", "Hand and object from the photos and their cameras alone, with the "
+                "shipped models: the hand is fitted to the photos, the object shaped from what the views see (best "
+                "with several views)"),
+               ("IHOI", "iHOI", "The object from one or more views, shaped around the hand fitted to the "
+                "photos; works from a single photo"),
+               ("SVHO", "SVHO", "Learned hand and object shapes around a known wrist: needs the wrist frame "
+                "(the frame folder's annotated wrist, or the Wrist object for scene cameras)")],
+        default="IMAGE_ONLY")
     source: EnumProperty(
         name="Input",
         items=[("FRAME", "Frame folder", "A rendered dataset frame (DIR/frames/000000)"),
                ("SCENE", "Scene cameras", "The scene's cameras that have a background image (the selected "
-                "ones, else all visible), with the wrist frame of an empty or a hand armature")],
+                "ones, else all visible), with the wrist frame of an empty or a hand armature (Wrist)")],
         default="FRAME")
     wrist: PointerProperty(name="Wrist", type=bpy.types.Object, poll=_wrist_poll,
                            description="The hand frame wTh: an empty at the wrist (x toward the middle finger, "
                                        "z dorsal) or a HOI hand armature. Empty: the active object, else the "
-                                       "scene's only 'wrist frame (wTh)'")
+                                       "scene's only 'wrist frame (wTh)'. SVHO reconstructs around it; Image "
+                                       "only and iHOI find the wrist in the photos and take only the hand "
+                                       "side (left/right) from it")
     checkpoint: StringProperty(name="Checkpoint", subtype="FILE_PATH",
-                               description="SVHO checkpoint (safetensors + JSON config)")
+                               description="The model file, which depends on the Method: an SVHO checkpoint for "
+                                           "SVHO, an iHOI checkpoint for iHOI (safetensors + JSON config). "
+                                           "Empty: the shipped model")
+    refine: BoolProperty(name="Refine Hand", default=True,
+                         description="iHOI: after the object is found, adjust the fitted hand against it (less "
+                                     "hand inside the object, fingers touching it). Off: keep the hand as "
+                                     "fitted to the photos")
     frame_dir: StringProperty(name="Frame folder", subtype="DIR_PATH",
-                              description="A rendered frame folder (DIR/frames/000000)")
+                              description="A rendered frame folder (DIR/frames/000000); for Image only and "
+                                          "iHOI also any folder of photos with cameras "
+                                          "(views/NN/rgb.png + camera.json)")
     views: StringProperty(name="Views", default="0,1,2,3",
                           description="Comma-separated view indices to use")
     out_dir: StringProperty(name="Result folder", subtype="DIR_PATH",

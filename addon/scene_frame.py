@@ -194,14 +194,23 @@ def write_view_image(img, path: str, w: int, h: int, resample_ok: bool, where: s
         bpy.data.images.remove(out)
 
 
-def write_frame(context, frame_dir: str, wrist=None, cameras=None) -> dict:
+def write_frame(context, frame_dir: str, wrist=None, cameras=None, require_wrist: bool = True) -> dict:
     """Write the scene's cameras and wrist frame as a dataset frame into ``frame_dir`` (created;
-    must not exist). Returns {"cameras": [names], "wrist": name, "side": side, "wTh": 4x4}."""
+    must not exist). Returns {"cameras": [names], "wrist": name, "side": side, "wTh": 4x4}.
+
+    ``require_wrist=False`` (methods that estimate the wrist from the images): a scene without a wrist
+    frame gives a frame of cameras and images only — no ``annotations.json``, ``scene.json`` with the
+    hand side (right) alone; "wrist" and "wTh" are then None."""
     cams = scene_cameras(context) if cameras is None else list(cameras)
     if not cams:
         raise SceneFrameError("no camera with a background image in the scene (import a result, or add a "
                               "camera and give it the photo as its background image)")
-    wobj, wTh, side = wrist_source(context, wrist)
+    try:
+        wobj, wTh, side = wrist_source(context, wrist)
+    except SceneFrameError:
+        if require_wrist:
+            raise
+        wobj, wTh, side = None, None, "right"
     os.makedirs(frame_dir)
     try:
         names = []
@@ -220,12 +229,14 @@ def write_frame(context, frame_dir: str, wrist=None, cameras=None) -> dict:
                 json.dump({"K": K.tolist(), "cTw": cTw.tolist(), "width": w, "height": h, "name": cam.name}, fh)
             names.append(cam.name)
         fid = os.path.basename(os.path.normpath(frame_dir))
-        with open(os.path.join(frame_dir, "annotations.json"), "w", encoding="utf-8") as fh:
-            json.dump({"hand": {"wTh": wTh.tolist(), "side": side}}, fh)
+        hand = {"side": side}
+        if wTh is not None:
+            with open(os.path.join(frame_dir, "annotations.json"), "w", encoding="utf-8") as fh:
+                json.dump({"hand": {"wTh": wTh.tolist(), "side": side}}, fh)
+            hand["wTh"] = wTh.tolist()
         with open(os.path.join(frame_dir, "scene.json"), "w", encoding="utf-8") as fh:
-            json.dump({"version": 1, "id": fid, "source": "blender-scene",
-                       "hand": {"side": side, "wTh": wTh.tolist()}}, fh)
+            json.dump({"version": 1, "id": fid, "source": "blender-scene", "hand": hand}, fh)
     except BaseException:
         shutil.rmtree(frame_dir, ignore_errors=True)
         raise
-    return {"cameras": names, "wrist": wobj.name, "side": side, "wTh": wTh}
+    return {"cameras": names, "wrist": None if wobj is None else wobj.name, "side": side, "wTh": wTh}

@@ -79,10 +79,16 @@ class HOI_PT_reconstruct(_HOIPanel, bpy.types.Panel):
         layout = self.layout
         layout.use_property_split = True
         layout.use_property_decorate = False
-        layout.prop(s, "checkpoint")
+        layout.prop(s, "method")
+        if jobs.uses_checkpoint(s):
+            layout.prop(s, "checkpoint")
+        if s.method == "IHOI":
+            layout.prop(s, "refine")
         layout.prop(s, "source")
         if s.source == "SCENE":
             layout.prop(s, "wrist")
+            if s.method != "SVHO":  # the wrist is found in the photos
+                layout.label(text="Optional: only its hand side is used", icon="INFO")
             n = len(scene_frame.scene_cameras(context))
             layout.label(text=f"{n} camera(s) with a background image", icon="CAMERA_DATA" if n else "ERROR")
         else:

@@ -17,7 +17,7 @@ import time
 
 import bpy
 
-from .. import core, prefs, process, scene_frame
+from .. import core, prefs, process, props, scene_frame
 from . import import_result
 
 _RUNNING: dict = {"job": None}  # one background job at a time
@@ -307,13 +307,39 @@ def _results_root(context) -> str:
     return os.path.join(base, "hoi-results")
 
 
+def method_args(s) -> list[str]:
+    """``--method`` and the options of the panel's Method (``s``: the reconstruct settings), the
+    checkpoint apart: SVHO runs under its protocol, in the annotated wrist frame (``--wrist gt``;
+    for scene cameras the Wrist object, written as the frame's annotation); Image only and iHOI
+    estimate the wrist from the images (the CLI's default ``--wrist estimate``)."""
+    args = ["--method", props.RECONSTRUCT_METHODS[s.method]]
+    if s.method == "SVHO":
+        args += ["--wrist", "gt"]
+    elif s.method == "IHOI" and not s.refine:
+        args.append("--no-refine")
+    return args
+
+
+def uses_checkpoint(s) -> bool:
+    """Whether the panel's Checkpoint applies to its Method (SVHO's or iHOI's model; the image-only
+    route's shipped models have no setting in the panel)."""
+    return s.method in ("SVHO", "IHOI")
+
+
+def _write_scene_frame(context, s, frame: str) -> dict:
+    """The scene's cameras as a frame folder. SVHO needs the wrist frame; Image only and iHOI take
+    only the hand side from it and, when the scene has none, get a frame of cameras and images only
+    (right hand)."""
+    return scene_frame.write_frame(context, frame, wrist=s.wrist, require_wrist=s.method == "SVHO")
+
+
 def start_reconstruct(context) -> JobRun:
-    """The panel's reconstruct job (not begun): ``hoi reconstruct`` of a frame folder, or of a
-    temporary frame written from the scene's cameras (:mod:`scene_frame`, removed at the end)."""
+    """The panel's reconstruct job (not begun): ``hoi reconstruct --method …`` of a frame folder, or
+    of a temporary frame written from the scene's cameras (:mod:`scene_frame`, removed at the end)."""
     s = context.scene.hoi.reconstruct
-    ckpt = _abs(s.checkpoint)
-    if not s.checkpoint or not os.path.exists(ckpt):
-        raise UserError(f"Checkpoint {ckpt or '(empty)'} does not exist")
+    ckpt = _abs(s.checkpoint) if uses_checkpoint(s) and s.checkpoint.strip() else ""
+    if ckpt and not os.path.exists(ckpt):
+        raise UserError(f"Checkpoint {ckpt} does not exist (leave it empty for the shipped model)")
     py, why = process.toolkit_python(getattr(prefs.get(context), "python_path", ""))
     if py is None:
         raise UserError(f"Cannot reconstruct: {why}")
@@ -325,7 +351,7 @@ def start_reconstruct(context) -> JobRun:
         temp.append(tmp)
         frame = os.path.join(tmp, "scene")
         try:
-            info = scene_frame.write_frame(context, frame, wrist=s.wrist)
+            info = _write_scene_frame(context, s, frame)
         except scene_frame.SceneFrameError as e:
             shutil.rmtree(tmp, ignore_errors=True)
             raise UserError(f"Reconstruct from scene cameras: {e}") from None
@@ -336,8 +362,12 @@ def start_reconstruct(context) -> JobRun:
         out = out or os.path.join(_results_root(context), f"scene-{len(info['cameras'])}cams-{stamp}")
     else:
         frame = _abs(s.frame_dir).rstrip(os.sep)
-        if not import_result.is_frame_dir(frame):
-            raise UserError(f"Frame folder {frame or '(empty)'}: expected scene.json and views/ inside")
+        if s.method == "SVHO":  # the annotated wrist frame is read from the frame's files
+            if not import_result.is_frame_dir(frame):
+                raise UserError(f"Frame folder {frame or '(empty)'}: expected scene.json and views/ inside")
+        elif not (frame and os.path.isdir(os.path.join(frame, "views"))):
+            raise UserError(f"Frame folder {frame or '(empty)'}: expected views/ inside "
+                            "(views/NN/rgb.png + camera.json)")
         if not _VIEWS.match(s.views):
             raise UserError(f"Views {s.views!r}: expected comma-separated indices such as 0,2,5")
         views = ",".join(v.strip() for v in s.views.split(","))
@@ -353,9 +383,9 @@ def start_reconstruct(context) -> JobRun:
     try:
         os.makedirs(parent, exist_ok=True)
         texture = ["--texture", "--texture-size", str(int(s.texture_size))] if s.texture else []
+        checkpoint = ["--checkpoint", ckpt] if ckpt else []
         job = process.BackgroundJob([py, "-m", "hoi_core", "reconstruct", frame, "--views", views,
-                                     "--method", "svho", "--wrist", "gt", "--checkpoint", ckpt, "--out", out,
-                                     *texture])
+                                     *method_args(s), *checkpoint, "--out", out, *texture])
     except BaseException:
         for t in temp:
             shutil.rmtree(t, ignore_errors=True)

@@ -75,8 +75,9 @@ def register(sub):
     p.add_argument("--out", required=True, help="folder for ihoi.{md,csv,json}")
     p.add_argument("--split", default="test", help="split to evaluate ('all' for every frame)")
     p.add_argument("--max-frames", type=positive_int, default=None)
-    p.add_argument("--res", type=grid_res, default=64, help="SDF grid resolution (default 64)")
-    p.add_argument("--samples", type=int, default=30000, help="surface samples per mesh (protocol: 30000)")
+    p.add_argument("--res", type=grid_res, default=64, help="SDF grid resolution (default 64, as iHOI)")
+    p.add_argument("--samples", type=int, default=24000,
+                   help="surface samples per mesh (iHOI protocol: 24000, 2 × NUM_POINTS)")
     p.add_argument("--seed", type=non_negative_int, default=0)
     p.set_defaults(func=cmd_ihoi)
 

@@ -2,7 +2,8 @@
 
 Protocol (iHOI, ../shared/reference/evaluation-protocols.md §2.2): the predicted object in the hand
 frame it was predicted in, the ground-truth object in the annotated hand frame, **no alignment**;
-Chamfer distance (cm²) and F@5 mm / F@10 mm on 30 000 surface samples (:mod:`hoi_core.eval.metrics`).
+Chamfer distance (cm²) and F@5 mm / F@10 mm on 24 000 surface samples per mesh (iHOI's 2 × NUM_POINTS;
+:mod:`hoi_core.eval.metrics`), the SDF decoded on a 64³ grid as iHOI does.
 
 Samples: for each frame of ``--split`` and each view count v of ``--views``, ``--per-frame`` view
 subsets of size v drawn with one seeded generator (so every row sees the same subsets). Rows:
@@ -59,7 +60,7 @@ def _object_metrics(mesh, gt_obj, n: int, seed: int):
 
 def eval_ihoi(dataset, out, checkpoints: dict | None = None, hands=HANDS, view_counts=(1,), per_frame: int = 2,
               split: str | None = "test", max_frames: int | None = None, carve: bool = True, svho: bool = True,
-              refine: bool = True, res: int = 64, n_samples: int = 30000, seed: int = 0, est=None,
+              refine: bool = True, res: int = 64, n_samples: int = 24000, seed: int = 0, est=None,
               quiet: bool = False) -> dict:
     from hoi_core.geometry.marching import grid_to_mesh
     from hoi_core.infer.evaluation_estimate import _gt
@@ -158,7 +159,7 @@ def eval_ihoi(dataset, out, checkpoints: dict | None = None, hands=HANDS, view_c
                 med = np.nanmedian(a, 0) if len(a) else np.full(len(COLUMNS), np.nan)
         rows.append({"method": key[0], "hand": key[1], "views": key[2], "n": len(a), "failures": fails.get(key, 0),
                      "mean": mean.tolist(), "median": med.tolist()})
-    return _write(out, rows, dataset, frames, checkpoints, per_frame, seed, time.perf_counter() - t0, quiet)
+    return _write(out, rows, dataset, frames, checkpoints, per_frame, seed, time.perf_counter() - t0, quiet, n_samples)
 
 
 def _side(frame) -> str:
@@ -189,7 +190,7 @@ def _fmt(x, d=3):
     return "—" if x is None or not np.isfinite(x) else f"{x:.{d}f}"
 
 
-def _write(out, rows, dataset, frames, checkpoints, per_frame, seed, seconds, quiet) -> dict:
+def _write(out, rows, dataset, frames, checkpoints, per_frame, seed, seconds, quiet, n_samples) -> dict:
     from hoi_core.models.checkpoint import atomic_write_text
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -201,7 +202,7 @@ def _write(out, rows, dataset, frames, checkpoints, per_frame, seed, seconds, qu
             w.writerow([r["method"], r["hand"], r["views"], r["n"], r["failures"]]
                        + [f"{x:.6g}" for pair in zip(r["mean"], r["median"]) for x in pair])
     tmp.replace(out / "ihoi.csv")
-    md = [f"iHOI protocol (object in the hand frame, no alignment; 30k samples): {len(frames)} frames of {dataset}, "
+    md = [f"iHOI protocol (object in the hand frame, no alignment; {n_samples} samples per mesh): {len(frames)} frames of {dataset}, "
           f"{per_frame} seeded view subset(s) per frame and view count. Mean (median) over samples; failures are "
           "samples with no output (left out of the means). Models: "
           + ", ".join(f"{k} = {Path(v).name}" for k, v in checkpoints.items()) + ".", "",

@@ -110,6 +110,7 @@ def test_reconstruct_input_errors(registered, tmp_path):
 
     frame, _ = make_frame(tmp_path)
     s = bpy.context.scene.hoi.reconstruct
+    s.method = "SVHO"  # the method whose checkpoint this checks
     s.frame_dir, s.checkpoint, s.views = str(frame), str(tmp_path / "missing.safetensors"), "0,1"
     with pytest.raises(RuntimeError, match="Checkpoint .* does not exist"):
         bpy.ops.hoi.reconstruct()
@@ -134,6 +135,7 @@ def test_reconstruct_runs_hoi_reconstruct(registered, tmp_path):
     ck = tmp_path / "model.safetensors"
     ck.write_bytes(b"not a checkpoint")
     s = bpy.context.scene.hoi.reconstruct
+    s.method = "SVHO"
     s.frame_dir, s.checkpoint, s.views, s.out_dir = str(frame), str(ck), "0,1", str(tmp_path / "rec")
     n = len(bpy.data.collections)
     with pytest.raises(RuntimeError, match="HOI reconstruct failed"):

@@ -1,5 +1,6 @@
-"""Reconstruct from the panel with a real (tiny) SVHO checkpoint: from a frame folder, and from
-cameras with images in the scene; the scene -> frame folder writer; the hand armature's wTh."""
+"""Reconstruct from the panel with a real (tiny) SVHO checkpoint (Method: SVHO): from a frame folder,
+and from cameras with images in the scene; the scene -> frame folder writer; the hand armature's wTh.
+The other methods' command lines: test_addon_reconstruct_method.py."""
 from __future__ import annotations
 
 import json
@@ -88,6 +89,7 @@ def test_reconstruct_frame_folder(registered, svho_model, tmp_path):
 
     frame = svho_model["dataset"] / "frames" / "000000"
     s = bpy.context.scene.hoi.reconstruct
+    s.method = "SVHO"
     s.source, s.checkpoint, s.frame_dir, s.views = "FRAME", str(svho_model["checkpoint"]), str(frame), "0,1"
     s.out_dir = str(tmp_path / "rec")
     assert bpy.ops.hoi.reconstruct() == {"FINISHED"}
@@ -112,6 +114,7 @@ def test_reconstruct_from_scene_cameras(registered, svho_model, tmp_path):
     frame = svho_model["dataset"] / "frames" / "000000"
     cams, wrist = artist_cameras(registered, frame, ["00", "01"], wrist_scale=0.05)
     s = bpy.context.scene.hoi.reconstruct
+    s.method = "SVHO"
     s.source, s.checkpoint, s.wrist, s.out_dir = "SCENE", str(svho_model["checkpoint"]), wrist, str(tmp_path / "r")
     assert bpy.ops.hoi.reconstruct() == {"FINISHED"}
     res = R.read_result(tmp_path / "r")
@@ -188,6 +191,7 @@ def test_scene_reconstruct_errors(registered, svho_model, tmp_path):
     import bpy
 
     s = bpy.context.scene.hoi.reconstruct
+    s.method = "SVHO"  # the method that needs the wrist frame
     s.source, s.checkpoint, s.out_dir = "SCENE", str(svho_model["checkpoint"]), str(tmp_path / "r")
     with pytest.raises(RuntimeError, match="no camera with a background image"):
         bpy.ops.hoi.reconstruct()
@@ -235,6 +239,7 @@ def test_reconstruct_with_textures(registered, svho_model, tmp_path):
 
     frame = svho_model["dataset"] / "frames" / "000000"
     s = bpy.context.scene.hoi.reconstruct
+    s.method = "SVHO"
     s.source, s.checkpoint, s.frame_dir, s.views = "FRAME", str(svho_model["checkpoint"]), str(frame), "0,1"
     s.out_dir = str(tmp_path / "rec_tex")
     s.texture, s.texture_size = True, 128
