@@ -54,19 +54,6 @@ class SDFPrediction:
     seen_fraction: float = 0.0
 
 
-def sample_grid(values, grid, points):
-    """Trilinear value of a (R, R, R) torch grid (index [i, j, k] = x, y, z, cell-centred, a
-    :class:`GridSpec`) at points (N, 3) in the grid's frame; differentiable in the points; border
-    values outside."""
-    import torch
-    import torch.nn.functional as F
-    lo = torch.as_tensor(np.asarray(grid.center) - grid.side / 2, dtype=points.dtype)
-    g = (points - lo) / grid.side * 2 - 1
-    g = g[:, [2, 1, 0]].view(1, 1, 1, -1, 3)        # grid_sample: x → W (k), y → H (j), z → D (i)
-    v = values.to(points.dtype)[None, None]
-    return F.grid_sample(v, g, mode="bilinear", padding_mode="border", align_corners=False).view(-1)
-
-
 def crops_for(model, views, wTh: np.ndarray):
     """(crops (V, 3, S, S), K_crop (V, 3, 3), cTh (V, 4, 4), names, skipped {name: why}) of the views
     whose camera sees the hand-frame grid in front of it."""
@@ -91,35 +78,56 @@ def crops_for(model, views, wTh: np.ndarray):
     return np.stack(imgs), np.stack(Ks), np.stack(cThs), names, skipped
 
 
-def predict_sdf(model, views, hand: HandInput, res: int = DEFAULT_RES, chunk: int = 32768) -> SDFPrediction:
-    """The fused iHOI SDF (metres, ±trunc) on the hand grid at ``res`` from ``views`` (ViewData)."""
+def predict_sdf(model, views, hand: HandInput, res: int = DEFAULT_RES, chunk: int = 32768,
+                decode: str = "near", stats: dict | None = None) -> SDFPrediction:
+    """The fused iHOI SDF (metres, ±trunc) on the hand grid at ``res`` from ``views`` (ViewData).
+
+    ``decode="near"`` (default) evaluates the network coarse to fine, only near the surface
+    (:func:`hoi_core.geometry.grid_torch.decode_near`; identical in the band, ``bench/ihoi.py``);
+    ``"dense"`` at every voxel."""
     import torch
 
     from hoi_core.geometry.grid import hand_grid
+    from hoi_core.geometry.grid_torch import decode_near, voxel_centres_n
     from hoi_core.hand.embedding import hand_frame_output
     from hoi_core.hand.model import HandModel
 
+    if decode not in ("near", "dense"):
+        raise InputError(f"decode {decode!r}: choose near or dense")
     grid = hand_grid(res)
     crops, Ks, cThs, names, skipped = crops_for(model, views, hand.wTh)
     V = len(names)
-    pts_all = torch.from_numpy(grid.points(flat=True).astype(np.float32))
     hp = torch.from_numpy(np.asarray(hand.hand_pose, np.float32))[None]
     out_h = None
     if model.cfg.embed == "joints":
         out_h = hand_frame_output(HandModel.builtin(hand.side), hp,
                                   torch.from_numpy(np.asarray(hand.betas, np.float32))[None])
-    vals = np.empty(len(pts_all), np.float32)
-    seen = 0
+    centre = torch.tensor(grid.center, dtype=torch.float32)
+    half = grid.side / 2
+    trunc = model.cfg.trunc
+    seen = [0, 0]
     with torch.inference_mode():
         enc = model.encode(torch.from_numpy(crops).float())
         K_t, c_t = torch.from_numpy(Ks).float(), torch.from_numpy(cThs).float()
-        for s in range(0, len(pts_all), chunk):
-            p = pts_all[s:s + chunk][None]
-            f, w = model.view_features(enc, K_t, c_t, p.expand(V, -1, -1))
-            feat = model.fuse(f[None], w[None])
-            vals[s:s + chunk] = model.decode(feat, p, model.condition(p, out_h, hp)).numpy()[0]
-            seen += int((w > 0).any(0).sum())
-    return SDFPrediction(vals.reshape(grid.shape), grid, names, skipped, seen / len(pts_all))
+
+        def ev(pts_n):
+            out = []
+            for s in range(0, len(pts_n), chunk):
+                p = (pts_n[s:s + chunk] * half + centre)[None]
+                f, w = model.view_features(enc, K_t, c_t, p.expand(V, -1, -1))
+                out.append(model.decode(model.fuse(f[None], w[None]), p, model.condition(p, out_h, hp))[0] / trunc)
+                seen[0] += int((w > 0).any(0).sum())
+                seen[1] += p.shape[1]
+            return torch.cat(out) if out else pts_n.new_zeros(0)
+
+        if decode == "dense":
+            vals = ev(voxel_centres_n(res)).reshape(res, res, res)
+            if stats is not None:
+                stats["points"] = res ** 3
+        else:
+            vals = decode_near(ev, res, grid.side / trunc, stats=stats)
+    tsdf = (vals.clamp(-1, 1) * trunc).numpy().astype(np.float32)
+    return SDFPrediction(tsdf, grid, names, skipped, seen[0] / max(seen[1], 1))
 
 
 def refine_hand(tsdf: np.ndarray, grid, hand: HandInput, steps: int = 60, lr: float = 0.02,
@@ -135,6 +143,7 @@ def refine_hand(tsdf: np.ndarray, grid, hand: HandInput, steps: int = 60, lr: fl
 
     hm = HandModel.builtin(hand.side)
     zones = [np.asarray(z, np.int64) for z in hand_zones(hm).zones.values() if len(z)]
+    from hoi_core.geometry.grid_torch import sample_values
     vals = torch.from_numpy(np.asarray(tsdf, np.float32))
     be = torch.from_numpy(np.asarray(hand.betas, np.float32))[None]
     hp0 = torch.from_numpy(np.asarray(hand.hand_pose, np.float32))[None]
@@ -144,7 +153,7 @@ def refine_hand(tsdf: np.ndarray, grid, hand: HandInput, steps: int = 60, lr: fl
 
     def terms(x):
         v = hand_frame_output(hm, x, be).vertices[0]
-        s = sample_grid(vals, grid, v)
+        s = sample_values(vals, grid, v)
         pen = torch.relu(-s)
         zmin = torch.stack([s[z].min() for z in zones])
         near = (zmin.detach() < thr) & (zmin.detach() > 0)

@@ -31,24 +31,10 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
+from hoi_core.geometry.grid_torch import decode_near, sample_grid, voxel_centres_n  # noqa: F401 (re-exported)
 from hoi_core.models.configs import PVQVAEConfig, pvqvae_config, to_dict
 
 KIND = "pvqvae"
-
-
-def voxel_centres_n(res: int, device=None) -> torch.Tensor:
-    """(res³, 3) voxel centres of an res³ grid in the normalised frame n, index order x, y, z (C order)."""
-    c = (torch.arange(res, dtype=torch.float32, device=device) + 0.5) / res * 2.0 - 1.0
-    x, y, z = torch.meshgrid(c, c, c, indexing="ij")
-    return torch.stack([x, y, z], dim=-1).reshape(-1, 3)
-
-
-def sample_grid(vol: torch.Tensor, pts_n: torch.Tensor) -> torch.Tensor:
-    """Trilinear samples of vol (B, C, X, Y, Z) at pts_n (B, M, 3) (x, y, z in [-1, 1]) → (B, M, C)."""
-    B, M = pts_n.shape[:2]
-    g = pts_n[..., [2, 1, 0]].reshape(B, M, 1, 1, 3)  # grid_sample wants (W, H, D) = (z, y, x)
-    out = F.grid_sample(vol, g, mode="bilinear", padding_mode="border", align_corners=False)
-    return out.reshape(B, vol.shape[1], M).transpose(1, 2)
 
 
 def sample_queries(x_norm: torch.Tensor, n: int, near_frac: float = 0.5,
@@ -273,28 +259,7 @@ class PVQVAE(nn.Module):
             return (vals.clamp(-1, 1) * self.cfg.trunc)
         if mode != "near":
             raise ValueError(f"decode mode {mode!r}: choose 'near' or 'dense'")
-        levels = [res]
-        while levels[0] % 2 == 0 and levels[0] > 16:
-            levels.insert(0, levels[0] // 2)
-        vals = ev(voxel_centres_n(levels[0], codes.device)).reshape((levels[0],) * 3).clamp(-1, 1)
-        count = levels[0] ** 3
-        side_over_trunc = self.cfg.grid_side / self.cfg.trunc
-        for prev, r in zip(levels[:-1], levels[1:]):
-            up = F.interpolate(vals[None, None], size=(r, r, r), mode="trilinear", align_corners=False)[0, 0]
-            # 1.5 coarse voxel diagonals, capped below 1 so that (near-)truncated regions are skipped
-            thr = min(0.9, 1.5 * math.sqrt(3) * side_over_trunc / prev)
-            band = (up.abs() < thr).flatten().nonzero().flatten()
-            flat = up.flatten().clone()
-            if band.numel():
-                i = band // (r * r)
-                j = (band // r) % r
-                k = band % r
-                pts = (torch.stack([i, j, k], 1).float() + 0.5) / r * 2.0 - 1.0
-                flat[band] = ev(pts).clamp(-1, 1)
-            count += int(band.numel())
-            vals = flat.reshape(r, r, r)
-        if stats is not None:
-            stats["points"] = count
+        vals = decode_near(ev, res, self.cfg.grid_side / self.cfg.trunc, codes.device, stats)
         return vals * self.cfg.trunc
 
     # -- empty-space code ------------------------------------------------------------------------

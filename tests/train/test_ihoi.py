@@ -143,3 +143,23 @@ def test_checkpoint_and_argument_errors(hoi, fake_dataset, tmp_path, capsys):
     assert hoi("train", "ihoi", "--dataset", fake_dataset, "--out", tmp_path / "y", "--set", "embed=\"pose\"",
                "--config", "tiny") == 2
     assert "embed" in capsys.readouterr().err
+
+
+def test_near_surface_decoding_matches_dense(fake_dataset, ihoi_ckpt):
+    from hoi_core.infer.ihoi import hand_from_annotations, predict_sdf
+    from hoi_core.infer.image_only import load_image_views
+
+    frame = sorted((fake_dataset / "frames").iterdir())[1]
+    model, _ = IHOI.load(ihoi_ckpt)
+    views = load_image_views(frame, "00,02")
+    hand = hand_from_annotations(frame)
+    st_d, st_n = {}, {}
+    dense = predict_sdf(model, views, hand, 64, decode="dense", stats=st_d).tsdf
+    near = predict_sdf(model, views, hand, 64, decode="near", stats=st_n).tsdf
+    band = np.abs(dense) < 0.3 * model.cfg.trunc
+    assert band.sum() > 100
+    assert np.allclose(near[band], dense[band], atol=1e-5)
+    assert np.mean(np.sign(near) == np.sign(dense)) > 0.995
+    assert st_n["points"] < st_d["points"] == 64 ** 3
+    with pytest.raises(InputError, match="decode"):
+        predict_sdf(model, views, hand, 64, decode="fast")
