@@ -150,25 +150,30 @@ class IHOI(nn.Module):
 
     def forward(self, images, K, cTh, view_valid, points, hand=None, hand_pose=None) -> dict:
         """images (B, V, 3, S, S), K (B, V, 3, 3) crop intrinsics, cTh (B, V, 4, 4), view_valid (B, V)
-        bool, points (B, P, 3) hand frame → {"sdf" (B, P), "mask_logits" (B·V, 4, S, S), "weights"}."""
+        bool, points (B, P, 3) hand frame → {"sdf" (B, P), "mask_logits" (N, 4, S, S) of the N valid views
+        in (b, v) order, "weights" (B, V, P), "views" (N,) their flat indices b·V + v}."""
         B, V = images.shape[:2]
-        enc = self.encode(images.flatten(0, 1))
-        pts = points[:, None].expand(B, V, *points.shape[1:]).flatten(0, 1)
-        f, w = self.view_features(enc, K.flatten(0, 1), cTh.flatten(0, 1), pts)
-        w = w.view(B, V, -1) * view_valid.to(w.dtype)[..., None]
-        feat = self.fuse(f.view(B, V, *f.shape[1:]), w)
+        P = points.shape[1]
+        sel = view_valid.flatten().nonzero().flatten()          # only real views go through the network
+        if sel.numel() == 0:
+            raise InputError("ihoi: no valid view in the batch")
+        enc = self.encode(images.flatten(0, 1)[sel])
+        pts = points[sel // V]
+        f, w = self.view_features(enc, K.flatten(0, 1)[sel], cTh.flatten(0, 1)[sel], pts)
+        f_all = f.new_zeros(B * V, P, f.shape[-1]).index_copy(0, sel, f)
+        w_all = w.new_zeros(B * V, P).index_copy(0, sel, w)
+        feat = self.fuse(f_all.view(B, V, P, -1), w_all.view(B, V, P))
         sdf = self.decode(feat, points, self.condition(points, hand, hand_pose))
-        return {"sdf": sdf, "mask_logits": self.mask_logits(enc), "weights": w}
+        return {"sdf": sdf, "mask_logits": self.mask_logits(enc), "weights": w_all.view(B, V, P), "views": sel}
 
-    def loss(self, out: dict, sdf_gt: torch.Tensor, masks: torch.Tensor | None = None,
-             mask_valid: torch.Tensor | None = None):
+    def loss(self, out: dict, sdf_gt: torch.Tensor, masks: torch.Tensor | None = None):
+        """L1 on the clamped SDF (+ mask CE; ``masks`` (B·V, S, S) renderer-remapped labels of every view
+        slot, only the valid views' are used)."""
         t = self.cfg.trunc
         l_sdf = (out["sdf"] / t - sdf_gt.clamp(-t, t) / t).abs().mean()
         total, logs = l_sdf, {"l1_sdf": float(l_sdf.detach())}
         if masks is not None and self.cfg.mask_weight > 0:
-            ce = F.cross_entropy(out["mask_logits"], masks, reduction="none").mean((-2, -1))
-            mv = torch.ones_like(ce) if mask_valid is None else mask_valid.to(ce.dtype)
-            l_m = (ce * mv).sum() / mv.sum().clamp_min(1.0)
+            l_m = F.cross_entropy(out["mask_logits"], masks[out["views"]])
             total = total + self.cfg.mask_weight * l_m
             logs["ce_mask"] = float(l_m.detach())
         with torch.no_grad():

@@ -215,8 +215,7 @@ def train_ihoi(dataset, out, preset: str = "cpu", steps: int = 4000, batch: int 
         t_data = time.perf_counter() - td
         out_d = model(img_t, torch.from_numpy(Ks).float().to(dev), torch.from_numpy(cThs).float().to(dev),
                       torch.from_numpy(valid).to(dev), pts_t, hand=hand, hand_pose=pose_t)
-        loss, logs = model.loss(out_d, torch.from_numpy(sdf).to(dev), torch.from_numpy(masks).flatten(0, 1).to(dev),
-                                torch.from_numpy(valid).flatten().to(dev))
+        loss, logs = model.loss(out_d, torch.from_numpy(sdf).to(dev), torch.from_numpy(masks).flatten(0, 1).to(dev))
         opt.zero_grad(set_to_none=True)
         loss.backward()
         opt.step()
