@@ -4,7 +4,7 @@
    (:mod:`hoi_core.geometry.sdf_samples`, ``frames/<id>/sdf_samples_<n>.npz``: 95 % in the 2 cm band
    around the object, 5 % uniform on the hand grid); missing files are computed at the start. All
    samples are then packed into one in-memory array: no file is decoded per step (the time spent
-   reading views per step is logged as ``data_s``).
+   reading and cropping views per step is logged as ``data_s``; decoded views are kept in memory).
 2. A training sample is a (frame, view) pair; half of the samples add 1 … ``train_views``−1 more views of
    the same frame, so the fused (mean, max) features are seen with several views too.
 3. The hand comes from the annotation (``hand_pose``, ``betas``, ``wTh``) with noise, so the model
@@ -140,6 +140,7 @@ def train_ihoi(dataset, out, preset: str = "cpu", steps: int = 4000, batch: int 
             **({"init": info0["init"]} if "init" in info0 else {})}
     t_start = time.perf_counter()
     S = cfg.image_size
+    cache: dict = {}
 
     def save(step_now: int):
         copy.deepcopy(model).to("cpu").save(run / common.MODEL, info={
@@ -190,7 +191,9 @@ def train_ihoi(dataset, out, preset: str = "cpu", steps: int = 4000, batch: int 
             betas[b] = h["betas"]
             sides.append(h["side"])
             for j, vname in enumerate(group):
-                vd = load_view(frames[fi], vname, with_mask=True)
+                vd = cache.get((fi, vname))
+                if vd is None:       # decoded once: a view is read ~10 times in a CPU run
+                    vd = cache[(fi, vname)] = load_view(frames[fi], vname, with_mask=True)
                 margin, shift = 1.05, (0.0, 0.0)
                 if crop_jitter > 0:
                     margin = 1.05 * (1.0 + rng.uniform(-0.5, 1.0) * crop_jitter)
