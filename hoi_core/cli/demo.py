@@ -4,8 +4,9 @@
    8 views with all ground-truth passes (``hoi render``);
 2. export the frame's ground truth as a Result (``hoi result from-frame``);
 3. reconstruct hand and object from 1, 2, 4 and 8 views with the image-only route (``hoi reconstruct``:
-   images and cameras only; shipped segmenter, keypoint net, hand fit, hull and resolver) and, beside it,
-   with the shipped SVHO model under its own protocol (annotated wrist);
+   images and cameras only; shipped segmenter, keypoint net, hand fit, hull and resolver), with iHOI
+   (``--method ihoi``: the fitted hand, the object SDF conditioned on it; when its shipped weights are
+   installed) and, beside them, with the shipped SVHO model under its own protocol (annotated wrist);
 4. evaluate every reconstruction against the ground truth (Chamfer cm², F-score; ``hoi eval meshes``
    protocols, both ``hand-frame`` and ``gf`` alignment; hand MPJPE for the image-only route);
 5. write a contact sheet PNG (the views, the ground truth, each reconstruction) and a ``.blend`` with
@@ -29,7 +30,7 @@ from hoi_core.errors import HoiError, InputError
 REPO_ROOT = Path(__file__).resolve().parents[2]
 SHIPPED_CHECKPOINT = REPO_ROOT / "hoi_core" / "models" / "weights" / "svho_cpu.safetensors"
 VIEW_COUNTS = (1, 2, 4, 8)
-METHODS = ("image-only", "svho")
+METHODS = ("image-only", "ihoi", "svho")
 
 DEMO_JOB = """\
 # Written by `hoi demo`: one frame, {views} views, an object category unseen in training;
@@ -120,6 +121,13 @@ def run(args) -> int:
     est = Estimator.load(args.segmenter, args.keypoints, args.resolver,
                          need_resolver=DEFAULT_OBJECT_MODE != "hull")
     model, meta = SVHO.load(ckpt)
+    from hoi_core.models.weights import FILES, HERE
+    ihoi_model = None
+    if (HERE / FILES["ihoi"]).is_file():
+        from hoi_core.models.ihoi import IHOI
+        ihoi_model, _ = IHOI.load(HERE / FILES["ihoi"])
+    else:
+        print(f"note: no shipped iHOI model ({HERE / FILES['ihoi']}); the demo leaves iHOI out", flush=True)
     out = Path(args.out).resolve()
     out.mkdir(parents=True, exist_ok=True)
     n_steps = 5 if args.no_blend else 6
@@ -153,7 +161,8 @@ def run(args) -> int:
 
     # 3. reconstruct from 1, 2, 4, 8 views: the image-only route, and SVHO beside it
     t0 = _step(3, n_steps, f"reconstruct from {', '.join(map(str, VIEW_COUNTS))} views: image-only route "
-                           f"(images + cameras only) and SVHO ({ckpt.name}, annotated wrist)")
+                           f"(images + cameras only), iHOI (estimated hand) and SVHO ({ckpt.name}, annotated wrist)")
+    from hoi_core.infer.ihoi import reconstruct_ihoi
     from hoi_core.infer.image_only import reconstruct_image_only
     from hoi_core.infer.reconstruct import reconstruct_frame
 
@@ -161,10 +170,14 @@ def run(args) -> int:
     for n in VIEW_COUNTS:
         views = ",".join(str(i) for i in range(n))
         for method in METHODS:
+            if method == "ihoi" and ihoi_model is None:
+                continue
             t1 = time.perf_counter()
             try:
                 if method == "image-only":
                     result, _ = reconstruct_image_only(frame, views=views, est=est)
+                elif method == "ihoi":
+                    result, _ = reconstruct_ihoi(frame, views=views, est=est, model=ihoi_model)
                 else:
                     result, _ = reconstruct_frame(frame, ckpt, views=views, model=model, meta=meta)
             except HoiError as e:
@@ -186,6 +199,8 @@ def run(args) -> int:
                "models": est.paths, "rows": []}
     for n in VIEW_COUNTS:
         for method in METHODS:
+            if method == "ihoi" and ihoi_model is None:
+                continue
             for align in ("hand-frame", "gf"):
                 row = {"method": method, "views": n, "alignment": align}
                 d = rec_dirs.get((method, n))

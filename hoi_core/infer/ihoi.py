@@ -231,9 +231,11 @@ def reconstruct_ihoi(frame, views: str | None = None, checkpoint=None, wrist: st
     frame = Path(frame)
     vdata = load_image_views(frame, views)
     t0 = time.perf_counter()
-    ckpt = Path(checkpoint) if checkpoint else shipped("ihoi")
     if model is None:
+        ckpt = Path(checkpoint) if checkpoint else shipped("ihoi")
         model, _ = IHOI.load(ckpt)
+    else:
+        ckpt = checkpoint or "(model given)"
     need_2d = wrist == "estimate" or (carve and len(vdata) >= 2)
     if est is None and need_2d:
         est = Estimator.load(segmenter, keypoints, need_resolver=False)

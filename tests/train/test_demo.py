@@ -1,6 +1,6 @@
 """`hoi demo`, the main job, end to end with a tiny SVHO model trained by the real trainers
-(conftest.py's `trained` fixture): plan + render 8 views, ground truth, reconstruct from 1/2/4/8 views,
-evaluate, contact sheet, .blend through the add-on."""
+(conftest.py's `trained` fixture) and the shipped image-only and iHOI models: plan + render 8 views,
+ground truth, reconstruct from 1/2/4/8 views, evaluate, contact sheet, .blend through the add-on."""
 from __future__ import annotations
 
 import json
@@ -28,7 +28,7 @@ def test_demo_end_to_end(trained, tmp_path):
     metrics = json.loads((out / "metrics.json").read_text())
     rows = metrics["rows"]
     assert [(r["method"], r["views"], r["alignment"]) for r in rows] == [
-        (m, n, a) for n in (1, 2, 4, 8) for m in ("image-only", "svho") for a in ("hand-frame", "gf")]
+        (m, n, a) for n in (1, 2, 4, 8) for m in ("image-only", "ihoi", "svho") for a in ("hand-frame", "gf")]
     # the image-only route finds the hand and fits it in at least the multi-view rows
     assert all("mpjpe_mm" in r["hand"] for r in rows if r["method"] == "image-only" and r["views"] > 1)
     for r in rows:
@@ -47,7 +47,9 @@ def test_demo_end_to_end(trained, tmp_path):
     sheet = Image.open(out / "contact_sheet.png")
     previews = json.loads((out / "previews" / "previews.json").read_text())
     assert "ground truth" in previews
-    assert sheet.size == (192 * 8, 3 * (192 + 18))  # views; GT + image-only; GT + SVHO
+    assert sheet.size == (192 * 8, 4 * (192 + 18))  # views; GT + image-only; GT + iHOI; GT + SVHO
+    ihoi = read_result(out / "results" / "ihoi_1views")
+    assert ihoi.source["method"] == "ihoi" and ihoi.source["views_used"] == "00"
     blend = (out / "demo.blend").read_bytes()
     if blend[:4] == b"\x28\xb5\x2f\xfd":  # Blender 5 saves zstd-compressed .blend files
         import zstandard
