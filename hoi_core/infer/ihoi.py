@@ -219,17 +219,12 @@ def reconstruct_ihoi(frame, views: str | None = None, checkpoint=None, wrist: st
 
     from hoi_core import __version__
     from hoi_core.geometry.marching import grid_to_mesh
-    from hoi_core.infer.image_only import (Estimator, _side_of, _versions, fit_hand_views, load_image_views,
-                                           predict_2d)
+    from hoi_core.infer.image_only import Estimator, _side_of, _versions, begin, fit_hand_views, predict_2d
     from hoi_core.models.ihoi import IHOI
     from hoi_core.models.weights import path as shipped
     from hoi_core.result import Mesh, Result, View
 
-    t_all = time.perf_counter()
-    if wrist not in ("estimate", "gt"):
-        raise InputError(f"--wrist {wrist!r}: choose estimate or gt")
-    frame = Path(frame)
-    vdata = load_image_views(frame, views)
+    t_all, frame, vdata = begin(frame, views, wrist)
     t0 = time.perf_counter()
     if model is None:
         ckpt = Path(checkpoint) if checkpoint else shipped("ihoi")

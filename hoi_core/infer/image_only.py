@@ -312,6 +312,16 @@ def svho_prior_fused(est: Estimator, vs, wTh, resolved_tsdf: np.ndarray, hull) -
 # ---------------------------------------------------------------------------------------------
 # the Result
 
+def begin(frame, views, wrist: str):
+    """The start of a ``hoi reconstruct`` from images: (start time, frame Path, the views' ViewData);
+    clear errors for a bad ``--wrist``, no views, unreadable images or inconsistent cameras."""
+    t_all = time.perf_counter()
+    if wrist not in ("estimate", "gt"):
+        raise InputError(f"--wrist {wrist!r}: choose estimate or gt")
+    frame = Path(frame)
+    return t_all, frame, load_image_views(frame, views)
+
+
 def reconstruct_image_only(frame, views: str | None = None, est: Estimator | None = None,
                            object_mode: str = DEFAULT_OBJECT_MODE, wrist: str = "estimate", side: str | None = None,
                            segmenter=None, keypoints=None, resolver=None, svho=None):
@@ -319,11 +329,7 @@ def reconstruct_image_only(frame, views: str | None = None, est: Estimator | Non
     from hoi_core import __version__
     from hoi_core.result import Mesh, Result, View
 
-    t_all = time.perf_counter()
-    if wrist not in ("estimate", "gt"):
-        raise InputError(f"--wrist {wrist!r}: choose estimate or gt")
-    frame = Path(frame)
-    vdata = load_image_views(frame, views)
+    t_all, frame, vdata = begin(frame, views, wrist)
     t0 = time.perf_counter()
     if est is None:
         est = Estimator.load(segmenter, keypoints, resolver, svho,

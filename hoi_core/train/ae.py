@@ -74,17 +74,7 @@ def train_ae(dataset, part: str, out, preset: str = "cpu", steps: int = 2000, ba
     frames = frames_with_sdf(datasets, cfg.res, split)
     model.to(dev)
     opt = torch.optim.Adam(model.parameters(), lr=lr)
-    rng = np.random.default_rng(seed)
-    gen = torch.Generator().manual_seed(seed)
-    torch.manual_seed(seed)
-    step = 0
-    if resume:
-        st = common.load_train_state(run / common.STATE, opt, rng, gen, model)
-        step = st["step"]
-        order = list(st["extra"]["order"])
-        pos = int(st["extra"]["pos"])
-    else:
-        order, pos = [], 0
+    rng, gen, step, order, pos = common.generators(run, resume, opt, seed, model)
     prog = common.Progress(run, steps, step, batch, log_every, quiet)
     info = {"part": part, "dataset": [str(Path(d).resolve()) for d in datasets], "split": split, "n_frames": len(frames),
             "seed": seed, "lr": lr, "batch": batch, "device": str(dev),
@@ -103,12 +93,7 @@ def train_ae(dataset, part: str, out, preset: str = "cpu", steps: int = 2000, ba
                                 {"order": [int(i) for i in order], "pos": pos, "part": part}, model)
 
     while step < steps:
-        idx = []
-        while len(idx) < batch:
-            if pos >= len(order):
-                order, pos = list(rng.permutation(len(frames))), 0
-            idx.append(order[pos])
-            pos += 1
+        idx, order, pos = common.draw(rng, order, pos, len(frames), batch)
         grids = np.stack([load_sdf(frames[i], cfg.res, part) for i in idx])
         x = model.normalise(torch.from_numpy(grids))
         pts, gt = sample_queries(x, cfg.n_query, cfg.near_frac, generator=gen)

@@ -96,6 +96,34 @@ def load_train_state(path, optimizer, rng: np.random.Generator, torch_gen, model
     return meta
 
 
+def generators(run: Path, resume: bool, optimizer, seed: int, model=None):
+    """The seeded numpy and torch generators of a run and where its sampling loop stands:
+    (rng, gen, step, order, pos) — fresh (``torch.manual_seed`` too), or, with ``resume``, restored with
+    the optimizer and the model from ``run``'s training state (so the run continues bit for bit)."""
+    import torch
+    rng = np.random.default_rng(seed)
+    gen = torch.Generator().manual_seed(seed)
+    torch.manual_seed(seed)
+    step, order, pos = 0, [], 0
+    if resume:
+        st = load_train_state(Path(run) / STATE, optimizer, rng, gen, model)
+        extra = st.get("extra") or {}
+        step, order, pos = int(st["step"]), list(extra.get("order", [])), int(extra.get("pos", 0))
+    return rng, gen, step, order, pos
+
+
+def draw(rng: np.random.Generator, order: list, pos: int, n: int, batch: int):
+    """The next ``batch`` sample indices of an epoch-wise shuffled order over ``n`` samples (a new
+    permutation when the order runs out): (indices, order, pos)."""
+    idx = []
+    while len(idx) < batch:
+        if pos >= len(order):
+            order, pos = [int(i) for i in rng.permutation(n)], 0
+        idx.append(int(order[pos]))
+        pos += 1
+    return idx, order, pos
+
+
 class Progress:
     """One line per ``every`` steps (and the last): step, losses, samples/s, ETA; also log.jsonl."""
 

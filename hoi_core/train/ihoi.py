@@ -125,12 +125,7 @@ def train_ihoi(dataset, out, preset: str = "cpu", steps: int = 4000, batch: int 
     hand_models = {s: HandModel.builtin(s) for s in sorted({h["side"] for h in hands})}
     model.to(dev).train()
     opt = torch.optim.Adam(model.parameters(), lr=lr)
-    rng = np.random.default_rng(seed)
-    gen = torch.Generator().manual_seed(seed)
-    step, order, pos = 0, [], 0
-    if resume:
-        st = common.load_train_state(run / common.STATE, opt, rng, gen, model)
-        step, order, pos = st["step"], list(st["extra"]["order"]), int(st["extra"]["pos"])
+    rng, gen, step, order, pos = common.generators(run, resume, opt, seed, model)
     prog = common.Progress(run, steps, step, batch, log_every, quiet)
     info = {"dataset": [str(Path(d).resolve()) for d in datasets], "split": split, "n_frames": len(frames),
             "n_views": len(samples), "n_samples": n_samples, "seed": seed, "lr": lr, "batch": batch,
@@ -150,12 +145,8 @@ def train_ihoi(dataset, out, preset: str = "cpu", steps: int = 4000, batch: int 
 
     while step < steps:
         td = time.perf_counter()
-        items = []
-        while len(items) < batch:
-            if pos >= len(order):
-                order, pos = list(rng.permutation(len(samples))), 0
-            items.append(samples[order[pos]])
-            pos += 1
+        idx, order, pos = common.draw(rng, order, pos, len(samples), batch)
+        items = [samples[i] for i in idx]
         V = 1
         groups = []
         for fi, v0 in items:

@@ -99,14 +99,7 @@ def train_resolver(bank_dirs, out, preset: str = "cpu", steps: int = 1000, batch
         raise InputError(f"crop {cfg.crop} is larger than the grid ({res})")
     model.to(dev).train()
     opt = torch.optim.Adam(model.parameters(), lr=lr)
-    rng = np.random.default_rng(seed)
-    gen = torch.Generator().manual_seed(seed)
-    torch.manual_seed(seed)
-    step, order, pos = 0, [], 0
-    if resume:
-        st = common.load_train_state(run / common.STATE, opt, rng, gen, model)
-        step = int(st["step"])
-        order, pos = list(st["extra"]["order"]), int(st["extra"]["pos"])
+    rng, gen, step, order, pos = common.generators(run, resume, opt, seed, model)
     info = {"bank": [str(Path(b).resolve()) for b in banks], "n_train": n_train, "n_val": n_val, "seed": seed,
             "lr": lr, "batch": batch, "steps": steps, "focus": focus, "device": str(dev),
             "n_parameters": model.n_parameters()}
@@ -157,12 +150,7 @@ def train_resolver(bank_dirs, out, preset: str = "cpu", steps: int = 1000, batch
 
     crop = cfg.crop
     while step < steps:
-        idx = []
-        while len(idx) < batch:
-            if pos >= len(order):
-                order, pos = [int(i) for i in rng.permutation(n_train)], 0
-            idx.append(order[pos])
-            pos += 1
+        idx, order, pos = common.draw(rng, order, pos, n_train, batch)
         xb, yb = X[idx], Y[idx]
         starts = _crop_starts(batch, crop, res, xb, yb, rng, focus)
         xs = np.stack([xb[b][:, s[0]:s[0] + crop, s[1]:s[1] + crop, s[2]:s[2] + crop] for b, s in enumerate(starts)])

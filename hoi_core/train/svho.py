@@ -118,13 +118,7 @@ def train_svho(dataset, ae_hand, ae_object, out, preset: str = "cpu", steps: int
               f"{empty_frac:.0%} of latent cells are empty space (index 0)", flush=True)
     model.to(dev).train()
     opt = torch.optim.Adam(model.trainable_parameters(), lr=lr)
-    rng = np.random.default_rng(seed)
-    gen = torch.Generator().manual_seed(seed)
-    torch.manual_seed(seed)
-    step, order, pos = 0, [], 0
-    if resume:
-        st = common.load_train_state(run / common.STATE, opt, rng, gen, model)
-        step, order, pos = st["step"], list(st["extra"]["order"]), int(st["extra"]["pos"])
+    rng, gen, step, order, pos = common.generators(run, resume, opt, seed, model)
     prog = common.Progress(run, steps, step, batch, log_every, quiet)
     info = {"dataset": [str(Path(d).resolve()) for d in datasets], "split": split, "n_frames": len(frames),
             "n_views": len(samples), "seed": seed, "lr": lr, "batch": batch, "device": str(dev),
@@ -140,12 +134,8 @@ def train_svho(dataset, ae_hand, ae_object, out, preset: str = "cpu", steps: int
                                 {"order": [int(i) for i in order], "pos": pos}, model)
 
     while step < steps:
-        items = []
-        while len(items) < batch:
-            if pos >= len(order):
-                order, pos = list(rng.permutation(len(samples))), 0
-            items.append(samples[order[pos]])
-            pos += 1
+        idx, order, pos = common.draw(rng, order, pos, len(samples), batch)
+        items = [samples[i] for i in idx]
         imgs, Ks, cThs, masks = [], [], [], []
         for fi, vname in items:
             margin, shift = 1.05, (0.0, 0.0)
