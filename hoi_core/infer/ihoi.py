@@ -258,7 +258,8 @@ def reconstruct_ihoi(frame, views: str | None = None, checkpoint=None, wrist: st
         timings["carve_s"] = time.perf_counter() - t2
     refine_stats = None
     hp = hand.hand_pose
-    if refine:
+    skip_refine = refine and not (tsdf < 0).any()     # no object surface: nothing to refine against
+    if refine and not skip_refine:
         t3 = time.perf_counter()
         hp, refine_stats = refine_hand(tsdf, pred.grid, hand)
         timings["refine_s"] = time.perf_counter() - t3
@@ -269,13 +270,15 @@ def reconstruct_ihoi(frame, views: str | None = None, checkpoint=None, wrist: st
     timings["total_s"] = time.perf_counter() - t_all
     source = {"kind": "reconstruction", "method": "ihoi", "wrist": wrist, "views_used": ",".join(pred.views_used),
               "frame": str(frame.resolve()), "model_ihoi": str(ckpt), "carved": carved,
-              "refined": bool(refine), "embed": model.cfg.embed, "torch_threads": torch_threads}
+              "refined": refine_stats is not None, "embed": model.cfg.embed, "torch_threads": torch_threads}
     if est is not None:
         source.update({f"model_{k}": v for k, v in est.paths.items()})
     for name, why in pred.views_skipped.items():
         source[f"skipped_view_{name}"] = why
     if refine_stats:
         source.update({f"refine_{k}": v for k, v in refine_stats.items()})
+    if skip_refine:
+        source["refine_skipped"] = "no object surface to refine the hand against"
     if not mesh.ok:
         source["object_missing"] = mesh.reason
     hand_params = {"model": "builtin", "hand_pose": np.asarray(hp).tolist(), "betas": np.asarray(hand.betas).tolist()}
