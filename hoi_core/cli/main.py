@@ -62,15 +62,24 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _discard_new_runs() -> None:
+    """A failed `hoi train ...` leaves no empty --out folder (only when a trainer was imported)."""
+    common = sys.modules.get("hoi_core.train.common")
+    if common is not None:
+        common.discard_new_runs()
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
         rc = args.func(args)
     except HoiError as e:
+        _discard_new_runs()
         print(f"error: {e}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
+        _discard_new_runs()
         print("interrupted", file=sys.stderr)
         return 130
     except BrokenPipeError:

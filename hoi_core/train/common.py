@@ -26,6 +26,10 @@ STATE = "train_state.safetensors"
 LOG = "log.jsonl"
 
 
+#: run folders this process created; :func:`discard_new_runs` removes those a failed run left empty
+_NEW_RUNS: list[Path] = []
+
+
 def prepare_run(out, resume: bool) -> Path:
     out = Path(out)
     if (out / STATE).exists() and not resume:
@@ -33,8 +37,25 @@ def prepare_run(out, resume: bool) -> Path:
                          "or choose another folder")
     if resume and not (out / STATE).exists():
         raise InputError(f"--resume: {out / STATE} not found (nothing to resume)")
+    if not out.exists():
+        _NEW_RUNS.append(out)
     out.mkdir(parents=True, exist_ok=True)
     return out
+
+
+def discard_new_runs() -> list[Path]:
+    """Remove the run folders this process created that are still empty — a trainer that failed on its
+    data or arguments before its first checkpoint must not leave an empty ``--out`` behind (the CLI
+    calls this on an error). Returns the folders removed."""
+    gone = []
+    while _NEW_RUNS:
+        d = _NEW_RUNS.pop()
+        try:
+            d.rmdir()                      # only an empty folder: anything written stays
+            gone.append(d)
+        except OSError:
+            pass
+    return gone
 
 
 def resolve_device(name: str):

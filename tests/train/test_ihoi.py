@@ -163,3 +163,16 @@ def test_near_surface_decoding_matches_dense(fake_dataset, ihoi_ckpt):
     assert st_n["points"] < st_d["points"] == 64 ** 3
     with pytest.raises(InputError, match="decode"):
         predict_sdf(model, views, hand, 64, decode="fast")
+
+
+def test_a_failed_training_leaves_no_empty_out_folder(hoi, tmp_path):
+    """Issue 17: `hoi train` on a bad dataset used to leave an empty --out behind."""
+    (tmp_path / "empty_ds" / "frames").mkdir(parents=True)
+    out = tmp_path / "runs" / "new"
+    assert hoi("train", "ihoi", "--dataset", tmp_path / "empty_ds", "--out", out, "--config", "tiny") == 2
+    assert not out.exists()
+    kept = tmp_path / "kept"
+    kept.mkdir()
+    (kept / "notes.txt").write_text("mine")
+    assert hoi("train", "ihoi", "--dataset", tmp_path / "empty_ds", "--out", kept, "--config", "tiny") == 2
+    assert (kept / "notes.txt").read_text() == "mine"
