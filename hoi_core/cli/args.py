@@ -56,6 +56,14 @@ def non_negative_float(text: str) -> float:
     return v
 
 
+def probability(text: str) -> float:
+    """A probability (``--corrupt-prob``): a finite number in [0, 1]."""
+    v = _float(text)
+    if not 0.0 <= v <= 1.0:
+        raise argparse.ArgumentTypeError(f"must be in [0, 1], got {text}")
+    return v
+
+
 def int_range(lo: int, hi: int, multiple: int = 1):
     """An argparse type for an integer in [lo, hi] (and a multiple of ``multiple``): grid resolutions,
     where 0 divides by zero and a huge value exhausts memory."""

@@ -27,7 +27,7 @@ def register(sub) -> None:
     p.add_argument("--select", default=None, choices=("all", "alignsdf", "svho"),
                    help="dexycb frame selection: all (default), alignsdf (right hand, every 5th frame, hand–object "
                         "distance <= 5 mm; needs --mano), svho (alignsdf, then --per-object random frames per object)")
-    p.add_argument("--per-object", type=int, default=None, help="svho selection: frames per object (default 100)")
+    p.add_argument("--per-object", type=positive_int, default=None, help="svho selection: frames per object (default 100)")
     p.add_argument("--seed", type=non_negative_int, default=None, help="svho selection: seed of the draw (default 0)")
     p.add_argument("--partial", action="store_true",
                    help="dexycb: use the split's subjects that are on disk (the others are listed), not an error")

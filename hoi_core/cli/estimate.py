@@ -19,7 +19,7 @@ def register(sub):
         p.add_argument("--dataset", required=True, action="append", help="rendered dataset folder (repeatable)")
         _common_no_dataset(p, 3000, batch=batch, lr=2e-3)
         if name == "segmenter":
-            p.add_argument("--crop", type=int, default=160, help="training window side in pixels (default 160)")
+            p.add_argument("--crop", type=positive_int, default=160, help="training window side in pixels (default 160)")
         p.add_argument("--init", metavar="CKPT", help=f"fine-tune: start from this {name} checkpoint's weights "
                                                       "(same widths; --config/--set may change the input size)")
         p.set_defaults(func=fn)

@@ -4,7 +4,7 @@ The ``eval`` group is shared: other modules add ``hoi eval multiview`` / ``hoi e
 """
 from __future__ import annotations
 
-from hoi_core.cli.args import non_negative_int
+from hoi_core.cli.args import non_negative_int, positive_int
 
 import json
 import sys
@@ -29,7 +29,7 @@ def register(sub) -> None:
     p.add_argument("--align", choices=("gf", "hand-frame"), default="gf",
                    help="gf: scale+translation ICP of pred hand to GT hand, applied to the object "
                         "(gSDF/AlignSDF); hand-frame: no alignment (iHOI). Default gf.")
-    p.add_argument("--samples", type=int, default=30_000, help="surface samples per mesh (default 30000)")
+    p.add_argument("--samples", type=positive_int, default=30_000, help="surface samples per mesh (default 30000)")
     p.add_argument("--seed", type=non_negative_int, default=0, help="sampling seed (default 0)")
     p.add_argument("--interaction", action="store_true",
                    help="also report penetration depth, intersection volume and contact (result folders)")

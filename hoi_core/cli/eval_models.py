@@ -23,7 +23,7 @@ def register(sub):
     p.add_argument("--max-frames", type=positive_int, default=None)
     p.add_argument("--res", type=grid_res, default=None,
                    help="output grid resolution, a multiple of 8 in 16..256 (default: the input's)")
-    p.add_argument("--samples", type=int, default=30000, help="surface samples per mesh (protocol: 30000)")
+    p.add_argument("--samples", type=positive_int, default=30000, help="surface samples per mesh (protocol: 30000)")
     p.add_argument("--seed", type=non_negative_int, default=0)
     p.set_defaults(func=cmd_ae)
     p = g.add_parser("multiview", help="1..8 random views, repeated; mean ± std (SVHO Fig. 5): image-only route and SVHO",
@@ -45,7 +45,7 @@ def register(sub):
                         "SIGMA_PX Gaussian noise) — the upper bound of the geometric stages")
     p.add_argument("--out", required=True, help="folder for multiview.{md,csv,json,png}")
     p.add_argument("--repeats", type=positive_int, default=6)
-    p.add_argument("--max-views", type=int, default=8)
+    p.add_argument("--max-views", type=positive_int, default=8)
     p.add_argument("--views", default=None, metavar="1,2,4,8",
                    help="evaluate only these view counts (default: 1 … --max-views)")
     p.add_argument("--fusion", default="mean,confidence,mask",
@@ -55,7 +55,7 @@ def register(sub):
     p.add_argument("--split", default="test", help="split to evaluate ('all' for every frame)")
     p.add_argument("--max-frames", type=positive_int, default=None)
     p.add_argument("--res", type=grid_res, default=None, help="output grid resolution, a multiple of 8 in 16..256")
-    p.add_argument("--samples", type=int, default=30000, help="surface samples per mesh (protocol: 30000)")
+    p.add_argument("--samples", type=positive_int, default=30000, help="surface samples per mesh (protocol: 30000)")
     p.add_argument("--seed", type=non_negative_int, default=0)
     p.set_defaults(func=cmd_multiview)
     p = g.add_parser("ihoi", help="iHOI protocol (object in the hand frame, no alignment): hand sources, ablations, SVHO",
@@ -76,7 +76,7 @@ def register(sub):
     p.add_argument("--split", default="test", help="split to evaluate ('all' for every frame)")
     p.add_argument("--max-frames", type=positive_int, default=None)
     p.add_argument("--res", type=grid_res, default=64, help="SDF grid resolution (default 64, as iHOI)")
-    p.add_argument("--samples", type=int, default=24000,
+    p.add_argument("--samples", type=positive_int, default=24000,
                    help="surface samples per mesh (iHOI protocol: 24000, 2 × NUM_POINTS)")
     p.add_argument("--seed", type=non_negative_int, default=0)
     p.set_defaults(func=cmd_ihoi)

@@ -10,7 +10,7 @@ Output folder (written to a temporary sibling folder first, then moved into plac
 """
 from __future__ import annotations
 
-from hoi_core.cli.args import non_negative_int, positive_int
+from hoi_core.cli.args import non_negative_int, positive_float, positive_int
 
 import os
 
@@ -27,7 +27,7 @@ def register(sub) -> None:
     p.add_argument("--mano", default=None, help="MANO_RIGHT.pkl / MANO_LEFT.pkl to use instead of the built-in hand")
     p.add_argument("--units", default="m", choices=["m", "cm", "mm", "in"], help="length unit of --object")
     p.add_argument("--center", default="none", choices=["none", "bbox", "centroid", "ground"])
-    p.add_argument("--scale-to", type=float, default=None, help="longest side of the object in metres")
+    p.add_argument("--scale-to", type=positive_float, default=None, help="longest side of the object in metres")
     p.add_argument("--fast", action="store_true", help="fewer candidates and iterations")
     p.add_argument("--no-sim", action="store_true", help="skip the pybullet simulation displacement")
     p.set_defaults(func=run)

@@ -1,7 +1,7 @@
 """``hoi objects``: sample procedural objects, list categories, repair user meshes."""
 from __future__ import annotations
 
-from hoi_core.cli.args import REMESH_RES, non_negative_int, positive_int, remesh_res
+from hoi_core.cli.args import REMESH_RES, non_negative_int, positive_float, positive_int, remesh_res
 
 import os
 
@@ -26,7 +26,7 @@ def register(sub) -> None:
     p.add_argument("--out", required=True, help="output path (.ply or .npz; both are written for other suffixes)")
     p.add_argument("--units", default="m", choices=["m", "cm", "mm", "in"], help="length unit of the file")
     p.add_argument("--center", default="none", choices=["none", "bbox", "centroid", "ground"])
-    p.add_argument("--scale-to", type=float, default=None, help="longest side in metres after scaling")
+    p.add_argument("--scale-to", type=positive_float, default=None, help="longest side in metres after scaling")
     p.add_argument("--remesh", default="auto", choices=["auto", "always", "never"])
     p.add_argument("--res", type=remesh_res, default=96,
                    help=f"voxels along the longest side when remeshing ({REMESH_RES[0]}..{REMESH_RES[1]}, default 96)")

@@ -5,7 +5,7 @@ See hoi_core/train/hull_bank.py (what a sample is, the shard layout) and hoi_cor
 """
 from __future__ import annotations
 
-from hoi_core.cli.args import non_negative_int, positive_float, positive_int, torch_device
+from hoi_core.cli.args import non_negative_int, positive_float, positive_int, probability, torch_device
 
 import sys
 
@@ -42,12 +42,12 @@ def register(sub) -> None:
     p.add_argument("--res", type=int, default=64, help="grid resolution (default 64, the resolver's)")
     p.add_argument("--views", default="2,8", metavar="MIN,MAX", help="cameras per sample (default 2,8)")
     p.add_argument("--size", default="192,256", metavar="MIN,MAX", help="square image side in px (default 192,256)")
-    p.add_argument("--new-object-prob", type=float, default=0.5,
+    p.add_argument("--new-object-prob", type=probability, default=0.5,
                    help="probability of a new procedural pair instead of the template's own (default 0.5)")
     p.add_argument("--categories", default="", help="comma-separated categories of new objects (default: ObMan)")
-    p.add_argument("--corrupt-prob", type=float, default=0.6, help="per-view probability of label damage")
+    p.add_argument("--corrupt-prob", type=probability, default=0.6, help="per-view probability of label damage")
     p.add_argument("--template-split", default="train", help="split of the template frames (default train)")
-    p.add_argument("--shard-size", type=int, default=32, help="samples per shard file (default 32)")
+    p.add_argument("--shard-size", type=positive_int, default=32, help="samples per shard file (default 32)")
     p.add_argument("--shard", default="0/1", metavar="i/n", help="write only shards with index %% n == i")
     p.add_argument("--no-progress", action="store_true")
     p.set_defaults(func=run_hull_bank)
@@ -64,7 +64,7 @@ def register(sub) -> None:
     p.add_argument("--batch", type=positive_int, default=4)
     p.add_argument("--lr", type=positive_float, default=2e-3)
     p.add_argument("--seed", type=non_negative_int, default=0)
-    p.add_argument("--val", type=int, default=16, help="samples held out for validation (default 16)")
+    p.add_argument("--val", type=non_negative_int, default=16, help="samples held out for validation (default 16)")
     p.add_argument("--resume", action="store_true", help="continue the run in --out")
     p.add_argument("--ckpt-every", type=positive_int, default=100, help="write checkpoints (and validate) every N steps")
     p.add_argument("--log-every", type=positive_int, default=10)

@@ -1,6 +1,8 @@
 """``hoi scene sample``: sample one hand-object frame into a SceneSpec (+ meshes, textures)."""
 from __future__ import annotations
 
+from hoi_core.cli.args import non_negative_int, positive_int
+
 import os
 
 
@@ -12,8 +14,8 @@ def register(sub) -> None:
                      description="Sample one hand-object frame from a seed and write its SceneSpec "
                                  "(scene.json) with the meshes beside it (hand.npz, object.npz, "
                                  "distractor_XX.npz) and the pictures it uses in textures/.")
-    p.add_argument("--seed", type=int, default=0, help="frame seed (default 0)")
-    p.add_argument("--views", type=int, default=None, help="cameras (default 8 for dexycb, 1 for obman)")
+    p.add_argument("--seed", type=non_negative_int, default=0, help="frame seed (default 0)")
+    p.add_argument("--views", type=positive_int, default=None, help="cameras (default 8 for dexycb, 1 for obman)")
     p.add_argument("--rig", choices=("dexycb", "obman"), default="dexycb")
     p.add_argument("--clutter", default="0", metavar="N|MIN..MAX", help="distractor objects (e.g. 2 or 0..3)")
     p.add_argument("--category", action="append", default=None, metavar="NAME",
@@ -21,9 +23,9 @@ def register(sub) -> None:
     p.add_argument("--object", dest="mesh", action="append", default=None, metavar="MESH",
                    help="a mesh file to use as the object (repeatable)")
     p.add_argument("--side", choices=("right", "left", "random"), default="right")
-    p.add_argument("--width", type=int, default=256)
-    p.add_argument("--height", type=int, default=256)
-    p.add_argument("--samples", type=int, default=16, help="Cycles samples recorded in the spec")
+    p.add_argument("--width", type=positive_int, default=256)
+    p.add_argument("--height", type=positive_int, default=256)
+    p.add_argument("--samples", type=positive_int, default=16, help="Cycles samples recorded in the spec")
     p.add_argument("--no-denoise", action="store_true")
     p.add_argument("--no-table", action="store_true")
     p.add_argument("--grasp-quality", choices=("fast", "full"), default="fast")

@@ -83,8 +83,8 @@ def register(sub):
     p.add_argument("--ae-hand", help="trained hand P-VQ-VAE checkpoint (model.safetensors of `hoi train ae --part hand`)")
     p.add_argument("--ae-object", help="trained object P-VQ-VAE checkpoint")
     p.add_argument("--backbone", help="optional torchvision-format resnet18 weights (.safetensors; resnet_width 64)")
-    p.add_argument("--jitter", type=float, default=0.15, help="brightness/contrast/colour jitter amplitude (0 = off)")
-    p.add_argument("--crop-jitter", type=float, default=0.0,
+    p.add_argument("--jitter", type=non_negative_float, default=0.15, help="brightness/contrast/colour jitter amplitude (0 = off)")
+    p.add_argument("--crop-jitter", type=non_negative_float, default=0.0,
                    help="random crop scale/shift around the grid, as a fraction of the crop (0 = off; 0.1 typical)")
     p.set_defaults(func=cmd_svho)
     p = g.add_parser("ihoi", help="train iHOI (object SDF from image crops + hand articulation)",

@@ -51,6 +51,16 @@ def _refused_by_argparse(argv, capsys):
     # betas (item 16): 1e30 wrote a 1e28 m hand with rc 0
     (["hand", "export", "--betas", "1e30", *ZEROS9, "--out", "h.glb"], "--betas", "±10"),
     (["hand", "export", "--betas", "nan", *ZEROS9, "--out", "h.glb"], "--betas", "finite"),
+    # plain-int / plain-float options that used to reach the code unchecked
+    (["scene", "sample", "--width", "0", "--out", "s.json"], "--width", "at least 1"),
+    (["scene", "sample", "--views", "-2", "--out", "s.json"], "--views", "at least 1"),
+    (["eval", "meshes", "--pred", "p", "--gt", "g", "--samples", "-5"], "--samples", "at least 1"),
+    (["eval", "multiview", "--dataset", "d", "--out", "o", "--max-views", "0"], "--max-views", "at least 1"),
+    (["dataset", "hull-bank", "--out", "b", "--templates", "t", "--n", "2", "--corrupt-prob", "1.5"],
+     "--corrupt-prob", "[0, 1]"),
+    (["train", "svho", "--dataset", "d", "--out", "o", "--jitter", "-0.1"], "--jitter", ">= 0"),
+    (["train", "ihoi", "--dataset", "d", "--out", "o", "--theta-jitter", "nan"], "--theta-jitter", "finite"),
+    (["grasp", "--category", "can", "--scale-to", "0", "--out", "g"], "--scale-to", "positive"),
 ])
 def test_bad_option_values_are_argparse_errors(argv, arg, text, capsys, tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
