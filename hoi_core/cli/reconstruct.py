@@ -34,7 +34,9 @@ def register(sub):
     p.add_argument("--checkpoint", default=None,
                    help="SVHO checkpoint (--method svho/image-only; default: the shipped svho_cpu) or iHOI checkpoint "
                         "(--method ihoi; default: the shipped ihoi_cpu)")
-    p.add_argument("--no-carve", action="store_true", help="ihoi: do not carve the SDF by the views' hull (2+ views)")
+    p.add_argument("--carve", action="store_true",
+                   help="ihoi: carve the SDF by the views' occlusion-aware hull (2+ views; off by default: with the "
+                        "shipped segmenter's masks it lowers the measured F-score, docs/ihoi.md)")
     p.add_argument("--no-refine", action="store_true", help="ihoi: skip the hand refinement against the object SDF")
     p.add_argument("--side", default=None, choices=["right", "left"], help="hand side (default: scene.json, else right)")
     p.add_argument("--fusion", default="mean", help="svho: mean (paper Eq. 3), confidence, mask")
@@ -58,14 +60,14 @@ def cmd_reconstruct(args) -> int:
     if args.texture:   # before minutes of reconstruction
         from hoi_core.texture.atlas import check_size
         check_size(args.texture_size, "--texture-size")
-    if method != "ihoi" and (args.no_carve or args.no_refine):
-        raise InputError("--no-carve and --no-refine apply to --method ihoi only")
+    if method != "ihoi" and (args.carve or args.no_refine):
+        raise InputError("--carve and --no-refine apply to --method ihoi only")
     if method == "ihoi":
         from hoi_core.infer.ihoi import reconstruct_ihoi
         if args.object_mode or args.per_view or args.decode != "near" or args.fusion != "mean":
             raise InputError("--object, --per-view, --decode and --fusion do not apply to --method ihoi")
         result, details = reconstruct_ihoi(args.frame, views=args.views, checkpoint=args.checkpoint, wrist=args.wrist,
-                                           side=args.side, carve=not args.no_carve, refine=not args.no_refine,
+                                           side=args.side, carve=args.carve, refine=not args.no_refine,
                                            res=args.res or 64, segmenter=args.segmenter, keypoints=args.keypoints)
     elif method == "svho":
         from hoi_core.infer.reconstruct import reconstruct_frame

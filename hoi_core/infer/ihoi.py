@@ -10,7 +10,8 @@ On an image-only frame folder (``views/<vv>/rgb.png`` + ``camera.json``; nothing
 2. **Object SDF.** Each view is cropped around the projected hand-frame grid; the iHOI network
    (:mod:`hoi_core.models.ihoi`) gives the SDF at every grid point, its per-view features fused by the
    visibility-weighted mean and max.
-3. **Carving** (2+ views, on by default): the occlusion-aware hull of the image-only route
+3. **Carving** (2+ views, ``carve=True`` / ``--carve``; off by default because with the shipped
+   segmenter's masks it lowered F@10 on every held-out set, docs/ihoi.md): the occlusion-aware hull of the image-only route
    (:func:`hoi_core.estimate.hull.occlusion_hull`) from the segmenter's probabilities; space it sees as
    free is made free (:func:`hoi_core.models.resolver.carve`).
 4. **Hand refinement** (on by default; iHOI's test-time optimisation): the 45-D pose is optimised
@@ -212,7 +213,7 @@ def hand_world(hand: HandInput, hand_pose: np.ndarray):
 
 
 def reconstruct_ihoi(frame, views: str | None = None, checkpoint=None, wrist: str = "estimate",
-                     side: str | None = None, carve: bool = True, refine: bool = True, res: int = DEFAULT_RES,
+                     side: str | None = None, carve: bool = False, refine: bool = True, res: int = DEFAULT_RES,
                      segmenter=None, keypoints=None, est=None, model=None):
     """``hoi reconstruct FRAME --method ihoi`` → (Result, details)."""
     import torch

@@ -92,7 +92,7 @@ def test_frame_folder_command_line_per_method(recorder, tmp_path):
         assert a.method == jobs.props.RECONSTRUCT_METHODS[method]
         assert a.wrist == ("gt" if method == "SVHO" else "estimate")
         assert "--wrist" not in argv or method == "SVHO"
-        assert a.no_refine == (method == "IHOI" and not refine) and not a.no_carve
+        assert a.no_refine == (method == "IHOI" and not refine) and not a.carve
         # image-only: the panel has no --object resolver+svho, so no checkpoint
         assert a.checkpoint == (str(ck) if checkpoint and method != "IMAGE_ONLY" else None)
         assert (a.texture, a.texture_size) == (texture, 256 if texture else 1024)

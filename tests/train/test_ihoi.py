@@ -115,12 +115,12 @@ def test_reconstruct_and_eval_through_the_cli(hoi, fake_dataset, ihoi_ckpt, tmp_
     assert len(res["hand"]["params"]["hand_pose"]) == 45 and len(res["hand"]["joints_w"]) == 21
     out2 = tmp_path / "r2"
     assert hoi("reconstruct", frame, "--method", "ihoi", "--views", "00,01,02", "--wrist", "gt", "--no-refine",
-               "--checkpoint", ihoi_ckpt, "--out", out2) == 0
+               "--carve", "--checkpoint", ihoi_ckpt, "--out", out2) == 0
     res2 = json.loads((out2 / "result.json").read_text())
     assert res2["source"]["carved"] is True and res2["source"]["refined"] is False
     assert hoi("reconstruct", frame, "--method", "ihoi", "--fusion", "mask", "--checkpoint", ihoi_ckpt,
                "--out", tmp_path / "r3") == 2
-    assert hoi("reconstruct", frame, "--no-carve", "--out", tmp_path / "r4") == 2
+    assert hoi("reconstruct", frame, "--carve", "--out", tmp_path / "r4") == 2
     ev = tmp_path / "ev"
     assert hoi("eval", "ihoi", "--dataset", fake_dataset, "--checkpoint", f"joints={ihoi_ckpt}", "--hand", "gt,noisy",
                "--views", "1,2", "--per-frame", "1", "--split", "all", "--no-svho", "--samples", "1000",
