@@ -11,7 +11,7 @@ On an image-only frame folder (``views/<vv>/rgb.png`` + ``camera.json``; nothing
    (:mod:`hoi_core.models.ihoi`) gives the SDF at every grid point, its per-view features fused by the
    visibility-weighted mean and max.
 3. **Carving** (2+ views, ``carve=True`` / ``--carve``; off by default because with the shipped
-   segmenter's masks it lowered F@10 on every held-out set, docs/ihoi.md): the occlusion-aware hull of the image-only route
+   segmenter's masks it lowered F@10 with the annotated hand on every held-out set, docs/ihoi.md): the occlusion-aware hull of the image-only route
    (:func:`hoi_core.estimate.hull.occlusion_hull`) from the segmenter's probabilities; space it sees as
    free is made free (:func:`hoi_core.models.resolver.carve`).
 4. **Hand refinement** (on by default; iHOI's test-time optimisation): the 45-D pose is optimised
