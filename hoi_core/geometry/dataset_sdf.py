@@ -15,7 +15,6 @@ fails (missing/broken mesh, bad wTh) is counted and reported, and the run goes o
 """
 from __future__ import annotations
 
-import json
 import os
 from pathlib import Path
 
@@ -46,12 +45,8 @@ def _load_ply(path: Path):
 
 
 def _read_wTh(path: Path) -> np.ndarray:
-    if not path.is_file():
-        raise InputError(f"{path}: missing")
-    try:
-        ann = json.loads(path.read_text())
-    except json.JSONDecodeError as e:
-        raise InputError(f"{path}: not valid JSON ({e})") from None
+    from hoi_core.result import _read_json
+    ann = _read_json(Path(path), "annotations")
     from hoi_core.data.format import annotations_wTh
 
     try:

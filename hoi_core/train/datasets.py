@@ -87,12 +87,10 @@ def frames_with_sdf(dataset, res: int, split: str | None = None) -> list[Path]:
 
 
 def _read_json(path: Path, what: str):
-    if not path.is_file():
-        raise InputError(f"{path}: missing ({what})")
-    try:
-        return json.loads(path.read_text())
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
-        raise InputError(f"{path}: not valid JSON ({e})") from None
+    """The one JSON reader of the dataset side (:func:`hoi_core.result._read_json`): a missing file, bad
+    UTF-8, bad JSON or nesting too deep for Python is an InputError naming the file."""
+    from hoi_core.result import _read_json as read
+    return read(Path(path), what)
 
 
 def _matrix(x, shape, where: str) -> np.ndarray:

@@ -52,6 +52,7 @@ import numpy as np
 
 from hoi_core.errors import HoiError, InputError
 from hoi_core.models.checkpoint import atomic_write_text
+from hoi_core.train.datasets import _read_json
 
 BANK_FORMAT = "hoi-hull-bank"
 BANK_VERSION = 1
@@ -194,9 +195,9 @@ def _scene_from_template(tpl, rng, st: HullBankSettings, arrays) -> dict:
     from hoi_core.train.sdf_bank import BankSettings, make_sample
 
     frame = Path(tpl.frame)
-    ann = json.loads((frame / "annotations.json").read_text())
+    ann = _read_json(frame / "annotations.json", "the template's annotations")
     wTh = np.asarray(annotations_wTh(ann, str(frame / "annotations.json")), np.float64)
-    spec = json.loads((frame / "scene.json").read_text())
+    spec = _read_json(frame / "scene.json", "the template's SceneSpec")
     if rng.random() < st.new_object_prob:
         bs = BankSettings(categories=st.categories, templates=st.templates, template_split=st.template_split)
         bs.categories = tuple(st.categories)

@@ -38,6 +38,7 @@ import numpy as np
 
 from hoi_core.errors import InputError
 from hoi_core.models.checkpoint import atomic_write_text
+from hoi_core.train.datasets import _read_json
 
 BANK_FORMAT = "hoi-sdf-bank"
 BANK_VERSION = 1
@@ -98,10 +99,8 @@ def read_templates(datasets, split: str = "train") -> list[Template]:
     for ds in datasets:
         for fr in list_frames(ds, split):
             ann_p = fr / "annotations.json"
-            if not ann_p.is_file():
-                raise InputError(f"{ann_p}: missing (template frames need annotations.json)")
+            ann = _read_json(ann_p, "template frames need annotations.json")
             try:
-                ann = json.loads(ann_p.read_text())
                 wTh = np.asarray(annotations_wTh(ann, str(ann_p)), dtype=np.float64)
                 wTo = np.asarray(ann["object"]["wTo"], dtype=np.float64)
                 pose = np.asarray(ann["hand"]["hand_pose"], dtype=np.float64).reshape(45)

@@ -176,3 +176,21 @@ def test_plan_json_not_utf8_or_deep(tmp_path):
         with pytest.raises(PlanError, match=text) as e:
             read_plan(d)
         assert os.fspath(d / "plan.json") in str(e.value)
+
+
+def test_dataset_side_json_readers_not_utf8_or_deep(tmp_path):
+    """`hoi dataset sdf`, the trainers' frame readers and the banks read annotations through one reader:
+    a deep or non-UTF-8 annotations.json is a failed frame / an InputError naming the file."""
+    from hoi_core.errors import InputError
+    from hoi_core.geometry.dataset_sdf import process_dataset
+    from hoi_core.train.datasets import frame_wTh
+
+    for i, content in enumerate((RANDOM, DEEP_JSON.encode())):
+        frame = tmp_path / f"ds{i}" / "frames" / "000000"
+        frame.mkdir(parents=True)
+        (frame / "annotations.json").write_bytes(content)
+        rep = process_dataset(tmp_path / f"ds{i}", res=16, progress=False)
+        assert rep["done"] == 0 and len(rep["failed"]) == 1
+        assert "annotations.json" in rep["failed"][0][1] and "not valid JSON" in rep["failed"][0][1]
+        with pytest.raises(InputError, match="not valid JSON"):
+            frame_wTh(frame)
