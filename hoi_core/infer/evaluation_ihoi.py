@@ -26,6 +26,7 @@ from __future__ import annotations
 import csv
 import json
 import time
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -103,6 +104,7 @@ def eval_ihoi(dataset, out, checkpoints: dict | None = None, hands=HANDS, view_c
         gt_obj = gt["h"]["object"]
         vdata = load_image_views(frame, None)
         p2d = predict_2d(est, vdata)
+        hand_gt = hand_from_annotations(frame, side) if set(hands) - {"estimate"} else None
         for v in view_counts:
             if v > len(vdata):
                 raise InputError(f"--views {v}: {frame} has only {len(vdata)} views")
@@ -118,9 +120,7 @@ def eval_ihoi(dataset, out, checkpoints: dict | None = None, hands=HANDS, view_c
                             hand = hand_from_fit(fit, side)
                             mp = float(np.linalg.norm(fit.joints_w - gt["joints_w"], axis=-1).mean() * 1000)
                         else:
-                            hand = hand_from_annotations(frame, side)
-                            if hs == "noisy":
-                                hand = noisy_hand(hand, nrng)
+                            hand = noisy_hand(hand_gt, nrng) if hs == "noisy" else hand_gt
                     except HandNotFound:
                         for name in models:
                             add((name, hs, v), None)
@@ -151,12 +151,10 @@ def eval_ihoi(dataset, out, checkpoints: dict | None = None, hands=HANDS, view_c
     rows = []
     for key in sorted(set(recs) | set(fails)):
         a = np.array(recs.get(key, []), dtype=float).reshape(-1, len(COLUMNS))
-        with np.errstate(all="ignore"):
-            import warnings
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore", RuntimeWarning)
-                mean = np.nanmean(a, 0) if len(a) else np.full(len(COLUMNS), np.nan)
-                med = np.nanmedian(a, 0) if len(a) else np.full(len(COLUMNS), np.nan)
+        with warnings.catch_warnings():       # all-NaN columns (MPJPE of annotated hands) stay NaN: "—"
+            warnings.simplefilter("ignore", RuntimeWarning)
+            mean = np.nanmean(a, 0) if len(a) else np.full(len(COLUMNS), np.nan)
+            med = np.nanmedian(a, 0) if len(a) else np.full(len(COLUMNS), np.nan)
         rows.append({"method": key[0], "hand": key[1], "views": key[2], "n": len(a), "failures": fails.get(key, 0),
                      "mean": mean.tolist(), "median": med.tolist()})
     return _write(out, rows, dataset, frames, checkpoints, per_frame, seed, time.perf_counter() - t0, quiet, n_samples)

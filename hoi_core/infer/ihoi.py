@@ -22,6 +22,7 @@ On an image-only frame folder (``views/<vv>/rgb.png`` + ``camera.json``; nothing
 """
 from __future__ import annotations
 
+import functools
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -52,7 +53,16 @@ class SDFPrediction:
     grid: object
     views_used: list = field(default_factory=list)
     views_skipped: dict = field(default_factory=dict)
-    seen_fraction: float = 0.0
+
+
+@functools.lru_cache(maxsize=None)
+def _hand(side: str):
+    """The built-in hand of ``side`` and its contact zones, built once per process (an evaluation
+    decodes, refines and meshes hundreds of hands)."""
+    from hoi_core.grasp.synthesize import hand_zones
+    from hoi_core.hand.model import HandModel
+    hm = HandModel.builtin(side)
+    return hm, [np.asarray(z, np.int64) for z in hand_zones(hm).zones.values() if len(z)]
 
 
 def crops_for(model, views, wTh: np.ndarray):
@@ -91,7 +101,6 @@ def predict_sdf(model, views, hand: HandInput, res: int = DEFAULT_RES, chunk: in
     from hoi_core.geometry.grid import hand_grid
     from hoi_core.geometry.grid_torch import decode_near, voxel_centres_n
     from hoi_core.hand.embedding import hand_frame_output
-    from hoi_core.hand.model import HandModel
 
     if decode not in ("near", "dense"):
         raise InputError(f"decode {decode!r}: choose near or dense")
@@ -101,12 +110,11 @@ def predict_sdf(model, views, hand: HandInput, res: int = DEFAULT_RES, chunk: in
     hp = torch.from_numpy(np.asarray(hand.hand_pose, np.float32))[None]
     out_h = None
     if model.cfg.embed == "joints":
-        out_h = hand_frame_output(HandModel.builtin(hand.side), hp,
+        out_h = hand_frame_output(_hand(hand.side)[0], hp,
                                   torch.from_numpy(np.asarray(hand.betas, np.float32))[None])
     centre = torch.tensor(grid.center, dtype=torch.float32)
     half = grid.side / 2
     trunc = model.cfg.trunc
-    seen = [0, 0]
     with torch.inference_mode():
         enc = model.encode(torch.from_numpy(crops).float())
         K_t, c_t = torch.from_numpy(Ks).float(), torch.from_numpy(cThs).float()
@@ -117,8 +125,6 @@ def predict_sdf(model, views, hand: HandInput, res: int = DEFAULT_RES, chunk: in
                 p = (pts_n[s:s + chunk] * half + centre)[None]
                 f, w = model.view_features(enc, K_t, c_t, p.expand(V, -1, -1))
                 out.append(model.decode(model.fuse(f[None], w[None]), p, model.condition(p, out_h, hp))[0] / trunc)
-                seen[0] += int((w > 0).any(0).sum())
-                seen[1] += p.shape[1]
             return torch.cat(out) if out else pts_n.new_zeros(0)
 
         if decode == "dense":
@@ -128,7 +134,7 @@ def predict_sdf(model, views, hand: HandInput, res: int = DEFAULT_RES, chunk: in
         else:
             vals = decode_near(ev, res, grid.side / trunc, stats=stats)
     tsdf = (vals.clamp(-1, 1) * trunc).numpy().astype(np.float32)
-    return SDFPrediction(tsdf, grid, names, skipped, seen[0] / max(seen[1], 1))
+    return SDFPrediction(tsdf, grid, names, skipped)
 
 
 def refine_hand(tsdf: np.ndarray, grid, hand: HandInput, steps: int = 60, lr: float = 0.02,
@@ -137,14 +143,11 @@ def refine_hand(tsdf: np.ndarray, grid, hand: HandInput, steps: int = 60, lr: fl
     fixed, only the 45-D pose moves). Returns (hand_pose (45,), stats dict)."""
     import torch
 
-    from hoi_core.grasp.synthesize import hand_zones
+    from hoi_core.geometry.grid_torch import sample_values
     from hoi_core.hand import limits as hand_limits
     from hoi_core.hand.embedding import hand_frame_output
-    from hoi_core.hand.model import HandModel
 
-    hm = HandModel.builtin(hand.side)
-    zones = [np.asarray(z, np.int64) for z in hand_zones(hm).zones.values() if len(z)]
-    from hoi_core.geometry.grid_torch import sample_values
+    hm, zones = _hand(hand.side)
     vals = torch.from_numpy(np.asarray(tsdf, np.float32))
     be = torch.from_numpy(np.asarray(hand.betas, np.float32))[None]
     hp0 = torch.from_numpy(np.asarray(hand.hand_pose, np.float32))[None]
@@ -188,13 +191,10 @@ def hand_from_fit(fit, side: str) -> HandInput:
 
 def hand_from_annotations(frame, side: str | None = None) -> HandInput:
     """The frame's annotated hand (the "GT θ" protocol)."""
-    from hoi_core.train.datasets import _read_json, frame_wTh
-    from hoi_core.train.ihoi import frame_hand
+    from hoi_core.train.datasets import frame_hand, frame_wTh
     h = frame_hand(frame)
-    d = _read_json(Path(frame) / "annotations.json", "annotations")["hand"]
-    go = np.asarray(d.get("global_orient", np.zeros(3)), np.float64)
-    tr = np.asarray(d.get("transl", np.zeros(3)), np.float64)
-    return HandInput(frame_wTh(frame), h["hand_pose"], h["betas"], side or h["side"], "gt", None, go, tr)
+    return HandInput(frame_wTh(frame), h["hand_pose"], h["betas"], side or h["side"], "gt", None,
+                     h["global_orient"], h["transl"])
 
 
 def hand_world(hand: HandInput, hand_pose: np.ndarray):
@@ -202,8 +202,7 @@ def hand_world(hand: HandInput, hand_pose: np.ndarray):
     import torch
 
     from hoi_core.hand.embedding import hand_frame_output
-    from hoi_core.hand.model import HandModel
-    hm = HandModel.builtin(hand.side)
+    hm = _hand(hand.side)[0]
     with torch.no_grad():
         out = hand_frame_output(hm, torch.from_numpy(np.asarray(hand_pose, np.float32))[None],
                                 torch.from_numpy(np.asarray(hand.betas, np.float32))[None])

@@ -34,7 +34,7 @@ from hoi_core.errors import InputError
 from hoi_core.hand.embedding import N_JOINTS, positional_encoding, pe_dim
 from hoi_core.models.configs import IHOIConfig, ihoi_config, to_dict
 from hoi_core.models.resnet import IMAGENET_MEAN, IMAGENET_STD, ResNet18
-from hoi_core.models.svho import project
+from hoi_core.models.svho import project, remap_mask
 
 KIND = "ihoi"
 MASK_CLASSES = ("background", "hand", "object", "distractor")
@@ -43,14 +43,7 @@ EMBED_DIMS = {"joints": 3 * N_JOINTS, "theta": 45, "none": 0}
 
 def remap_mask4(mask):
     """Renderer labels (0 bg, 1 hand, 2 object, 3 distractor, 4 table) → the 4 mask classes (table → 0)."""
-    import numpy as np
-    m = np.asarray(mask)
-    if m.ndim == 3:
-        m = m[..., 0]
-    out = np.zeros(m.shape, np.int64)
-    for lab in (1, 2, 3):
-        out[m == lab] = lab
-    return out
+    return remap_mask(mask, keep=(1, 2, 3))
 
 
 class IHOI(nn.Module):

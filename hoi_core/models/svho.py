@@ -116,14 +116,15 @@ def crop_to_grid(image: np.ndarray, K: np.ndarray, cTh: np.ndarray, size: int,
     return crop.numpy(), K_crop, (None if mcrop is None else mcrop.numpy())
 
 
-def remap_mask(mask: np.ndarray) -> np.ndarray:
-    """Renderer labels (0 bg, 1 hand, 2 object, 3 distractor, 4 table) → 0 bg, 1 hand, 2 object."""
+def remap_mask(mask: np.ndarray, keep=(1, 2)) -> np.ndarray:
+    """Renderer labels (0 bg, 1 hand, 2 object, 3 distractor, 4 table) → 0 bg and the labels in
+    ``keep`` (default 1 hand, 2 object; every other label → 0)."""
     m = np.asarray(mask)
     if m.ndim == 3:
         m = m[..., 0]
     out = np.zeros(m.shape, np.int64)
-    out[m == 1] = 1
-    out[m == 2] = 2
+    for lab in keep:
+        out[m == lab] = lab
     return out
 
 

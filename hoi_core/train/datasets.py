@@ -120,6 +120,27 @@ def frame_wTh(frame: Path) -> np.ndarray:
         raise InputError(f"{frame}: no wTh in {fmt.ANNOTATIONS_JSON} or {fmt.SCENE_JSON}") from None
 
 
+def frame_hand(frame: Path) -> dict:
+    """The annotated hand of a frame: {"hand_pose" (45,), "betas" (10,), "side", "global_orient" (3,),
+    "transl" (3,)} (the last two zeros when absent)."""
+    path = Path(frame) / "annotations.json"
+    d = _read_json(path, "annotations")
+    try:
+        h = d["hand"]
+        hp = np.asarray(h["hand_pose"], np.float64)
+        be = np.asarray(h.get("betas", np.zeros(10)), np.float64)
+        side = str(h.get("side", "right"))
+        go = np.asarray(h.get("global_orient", np.zeros(3)), np.float64).reshape(3)
+        tr = np.asarray(h.get("transl", np.zeros(3)), np.float64).reshape(3)
+    except (KeyError, TypeError, ValueError):
+        raise InputError(f"{path}: needs hand.hand_pose (45) and hand.betas (10)") from None
+    if hp.shape != (45,) or be.shape != (10,) or not (np.isfinite(hp).all() and np.isfinite(be).all()):
+        raise InputError(f"{path}: hand.hand_pose must be 45 and hand.betas 10 finite numbers")
+    if side not in ("right", "left"):
+        raise InputError(f"{path}: hand.side {side!r} is not right or left")
+    return {"hand_pose": hp, "betas": be, "side": side, "global_orient": go, "transl": tr}
+
+
 def view_names(frame: Path) -> list[str]:
     vdir = Path(frame) / "views"
     if not vdir.is_dir():

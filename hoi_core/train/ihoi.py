@@ -27,26 +27,7 @@ import numpy as np
 
 from hoi_core.errors import InputError
 from hoi_core.train import common
-from hoi_core.train.datasets import frame_wTh, list_frames, load_view, view_names
-
-
-def frame_hand(frame: Path) -> dict:
-    """The annotated hand of a frame: {"hand_pose" (45,), "betas" (10,), "side"}."""
-    from hoi_core.train.datasets import _read_json
-    path = Path(frame) / "annotations.json"
-    d = _read_json(path, "annotations")
-    try:
-        h = d["hand"]
-        hp = np.asarray(h["hand_pose"], np.float64)
-        be = np.asarray(h.get("betas", np.zeros(10)), np.float64)
-        side = str(h.get("side", "right"))
-    except (KeyError, TypeError, ValueError):
-        raise InputError(f"{path}: needs hand.hand_pose (45) and hand.betas (10)") from None
-    if hp.shape != (45,) or be.shape != (10,) or not (np.isfinite(hp).all() and np.isfinite(be).all()):
-        raise InputError(f"{path}: hand.hand_pose must be 45 and hand.betas 10 finite numbers")
-    if side not in ("right", "left"):
-        raise InputError(f"{path}: hand.side {side!r} is not right or left")
-    return {"hand_pose": hp, "betas": be, "side": side}
+from hoi_core.train.datasets import frame_hand, frame_wTh, list_frames, load_view, view_names
 
 
 def pack_samples(frames: list[Path], n: int, quiet: bool = False) -> tuple[np.ndarray, np.ndarray]:
