@@ -11,6 +11,7 @@ the umask"), so the temporaries are given the modes ``open`` / ``os.makedirs`` w
 """
 from __future__ import annotations
 
+import json
 import os
 import tempfile
 
@@ -75,3 +76,20 @@ def temp_dir(parent, prefix: str) -> str:
     tmp = tempfile.mkdtemp(prefix=prefix, dir=parent)
     os.chmod(tmp, dir_mode())
     return tmp
+
+
+def append_line(path, obj) -> None:
+    """Append ``obj`` as one JSON line with a single write (atomic w.r.t. other appenders, so lines of
+    parallel shards and workers never interleave) and fsync. A file whose last line was torn (a crash,
+    a full disk) gets a newline first, so the torn line stays one bad line (skipped by every reader)
+    instead of swallowing this one."""
+    line = (json.dumps(obj, sort_keys=True, allow_nan=False) + "\n").encode("utf-8")
+    fd = os.open(os.fspath(path), os.O_RDWR | os.O_APPEND | os.O_CREAT, 0o644)
+    try:
+        end = os.lseek(fd, 0, os.SEEK_END)
+        if end > 0 and os.pread(fd, 1, end - 1) != b"\n":
+            line = b"\n" + line
+        os.write(fd, line)
+        os.fsync(fd)
+    finally:
+        os.close(fd)

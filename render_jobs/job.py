@@ -202,14 +202,34 @@ def render_frame(root: str, frame: dict, device: str, threads: int | None, gt_pa
             "seconds": round(time.perf_counter() - t0, 3), "device": used}
 
 
+def parse_frames(text: str | None) -> list[str] | None:
+    """``--frames ID[,ID...]`` → the ids (plain folder names), ``None`` → ``None``."""
+    if text is None:
+        return None
+    ids = [t.strip() for t in str(text).split(",") if t.strip()]
+    bad = [t for t in ids if not fmt.is_plain_id(t)]
+    if not ids or bad:
+        raise JobError(f"--frames must list frame ids separated by commas (e.g. 000003,000007), got {text!r}")
+    return ids
+
+
 def render_job(root: str, shard: tuple[int, int] = (0, 1), device: str = "auto", threads: int | None = None,
-               progress: bool = True, limit: int | None = None) -> dict:
-    """Render the missing frames of this shard. Returns {"rendered", "failed", "skipped", "total"}."""
+               progress: bool = True, limit: int | None = None, frames_only: list[str] | None = None) -> dict:
+    """Render the missing frames of this shard. Returns {"rendered", "failed", "skipped", "total"}.
+    ``frames_only``: only these frame ids (each must be in plan.json; the distributed runner renders
+    one frame per task this way)."""
     root = os.path.abspath(root)
     i, n = shard
     frames = load_plan(root)
     # shard by the frame's job index (plan.json of a sharded plan may list only some frames)
     mine = [fr for k, fr in enumerate(frames) if int(fr.get("index", k)) % n == i]
+    if frames_only is not None:
+        planned = {fr["id"] for fr in frames}
+        missing = [f for f in frames_only if f not in planned]
+        if missing:
+            raise JobError(f"{os.path.join(root, fmt.PLAN_JSON)}: frame(s) {', '.join(missing[:5])} not planned")
+        want = set(frames_only)
+        mine = [fr for fr in mine if fr["id"] in want]
     os.makedirs(os.path.join(root, fmt.FRAMES), exist_ok=True)
     ensure_dataset_json(root)
     indexed = {e.get("id") for e in read_index(root)}
@@ -264,11 +284,13 @@ def main(argv: list[str] | None = None) -> int:
                    help="Cycles device (auto: a GPU when Cycles finds one, else the CPU)")
     p.add_argument("--threads", type=int, default=None, help="Cycles CPU threads (default: all cores)")
     p.add_argument("--limit", type=positive_int, default=None, help="render at most this many frames, then stop")
+    p.add_argument("--frames", default=None, metavar="ID[,ID...]",
+                   help="render only these planned frames (comma-separated ids)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     args = p.parse_args(argv)
     try:
         summary = render_job(args.dir, parse_shard(args.shard), args.device, args.threads,
-                             not args.no_progress, args.limit)
+                             not args.no_progress, args.limit, parse_frames(args.frames))
     except (JobError, spec_mod.SpecError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2

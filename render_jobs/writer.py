@@ -15,6 +15,7 @@ import zlib
 
 import numpy as np
 
+from hoi_core import atomic
 from hoi_core.data import format as fmt
 from hoi_core.data import raster
 from render_jobs import exr
@@ -76,20 +77,8 @@ def write_json(path: str, obj) -> None:
     _atomic_bytes(path, (json.dumps(obj, indent=1, sort_keys=True, allow_nan=False) + "\n").encode("utf-8"))
 
 
-def append_line(path: str, obj) -> None:
-    """Append one JSON line with a single write (atomic w.r.t. other appenders) and fsync. A file
-    whose last line was torn (a crash, a full disk) gets a newline first, so the torn line stays one
-    bad line (skipped by every reader) instead of swallowing this one."""
-    line = (json.dumps(obj, sort_keys=True, allow_nan=False) + "\n").encode("utf-8")
-    fd = os.open(path, os.O_RDWR | os.O_APPEND | os.O_CREAT, 0o644)
-    try:
-        end = os.lseek(fd, 0, os.SEEK_END)
-        if end > 0 and os.pread(fd, 1, end - 1) != b"\n":
-            line = b"\n" + line
-        os.write(fd, line)
-        os.fsync(fd)
-    finally:
-        os.close(fd)
+#: one JSON line per append, atomic w.r.t. other appenders (hoi_core/atomic.py, standard library)
+append_line = atomic.append_line
 
 
 # ------------------------------------------------------------------------------------- per view

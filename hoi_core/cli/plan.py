@@ -1,6 +1,8 @@
 """``hoi plan JOB.toml --out DIR [--shard i/n]``: plan a dataset job (scenes only, no rendering)."""
 from __future__ import annotations
 
+import sys
+
 from hoi_core.cli.args import positive_int
 
 
@@ -18,7 +20,40 @@ def register(sub) -> None:
     p.add_argument("--grasp-cache", default=None, metavar="DIR",
                    help="grasp library folder (default DIR/grasps); shards and jobs may share one")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    add_ray_arguments(p, render=False)
     p.set_defaults(func=run)
+
+
+def add_ray_arguments(p, render: bool) -> None:
+    """``--ray`` and its options (``hoi plan`` and ``hoi render``; docs/scale.md)."""
+    from hoi_core.cli.args import non_negative_int
+
+    g = p.add_argument_group("Ray (one task per frame on a cluster; docs/scale.md)")
+    g.add_argument("--ray", default=None, metavar="ADDRESS",
+                   help="run on Ray: 'local' (a Ray instance on this machine), 'auto' (the cluster this "
+                        "machine joined with `ray start`), or the head's HOST:PORT / ray://HOST:10001")
+    g.add_argument("--ray-cpus", type=positive_int, default=None,
+                   help="with --ray local: CPUs of the local instance (default: all cores)")
+    if render:
+        g.add_argument("--cpus-per-task", type=positive_int, default=1,
+                       help="CPUs a render task reserves (Cycles threads; default 1); a plan task takes 1")
+    g.add_argument("--max-retries", type=non_negative_int, default=3,
+                   help="Ray retries of a task whose worker died (default 3); a frame that raises is not retried")
+
+
+def run_ray(args, stages) -> int:
+    """``--ray``: the job on a Ray cluster (hoi_core/scale/ray_jobs.py)."""
+    from hoi_core.errors import InputError
+    from hoi_core.scale import ray_jobs
+
+    if getattr(args, "limit", None) is not None:
+        raise InputError("--limit is for local runs; with --ray use --shard i/n to run part of a job")
+    rep = ray_jobs.run(args.job, args.out, address=args.ray, shard=args.shard, stages=stages,
+                       device=getattr(args, "device", "auto"), cpus_per_task=getattr(args, "cpus_per_task", 1),
+                       blender=getattr(args, "blender", None), grasp_cache=args.grasp_cache,
+                       progress=not args.no_progress, max_retries=args.max_retries, num_cpus=args.ray_cpus)
+    print(rep.summary(), file=sys.stderr)
+    return 1 if rep.failed else 0
 
 
 def run(args) -> int:
@@ -29,6 +64,10 @@ def run(args) -> int:
 
     if args.limit is not None and args.limit < 0:
         raise InputError(f"--limit: must be >= 0, got {args.limit}")
+    if args.ray:
+        return run_ray(args, ("plan",))
+    if args.ray_cpus is not None:
+        raise InputError("--ray-cpus: only with --ray local")
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
     rep = plan_job(args.job, args.out, shard=args.shard, progress=not args.no_progress, limit=args.limit,
                    grasp_cache=args.grasp_cache)

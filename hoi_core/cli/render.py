@@ -27,13 +27,20 @@ def register(sub) -> None:
     p.add_argument("--blender", default=None, metavar="PATH",
                    help="render with this Blender executable (>= 4.2) instead of the bpy module")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
+    from hoi_core.cli.plan import add_ray_arguments
+    add_ray_arguments(p, render=True)
     p.set_defaults(func=run)
 
 
-def render_command(out: str, shard=None, device="auto", threads=None, blender=None, progress=True) -> list[str]:
+def render_command(out: str, shard=None, device="auto", threads=None, blender=None, progress=True,
+                   frames=None) -> list[str]:
+    """The renderer's command line (``python -m render_jobs`` or ``BLENDER -b -P render_jobs/run.py``);
+    ``frames``: only these frame ids."""
     args = [os.path.abspath(out), "--device", device]
     if shard:
         args += ["--shard", f"{shard[0]}/{shard[1]}"]
+    if frames:
+        args += ["--frames", ",".join(frames)]
     if threads:
         args += ["--threads", str(threads)]
     if not progress:
@@ -53,6 +60,13 @@ def run(args) -> int:
         raise InputError(f"--threads: must be >= 1, got {args.threads}")
     if args.blender and not os.path.isfile(args.blender):
         raise InputError(f"--blender: no such executable {args.blender!r}")
+    if args.ray:
+        from hoi_core.cli.plan import run_ray
+        if args.threads is not None:
+            raise InputError("--threads: with --ray a render task uses --cpus-per-task threads")
+        return run_ray(args, ("plan", "render"))
+    if args.ray_cpus is not None or args.cpus_per_task != 1:
+        raise InputError("--ray-cpus and --cpus-per-task: only with --ray")
     shard = parse_shard(args.shard)
     rep = plan_job(args.job, args.out, shard=shard, progress=not args.no_progress, grasp_cache=args.grasp_cache)
     for fid, err in rep.failed:

@@ -184,8 +184,13 @@ class IndexIssue(NamedTuple):
     message: str
 
 
-def _plain_id(x) -> bool:
+def is_plain_id(x) -> bool:
+    """A frame id usable as a folder name: a non-empty string without ``/`` or ``\\`` that does not
+    start with ``.``."""
     return isinstance(x, str) and bool(x) and "/" not in x and "\\" not in x and not x.startswith(".")
+
+
+_plain_id = is_plain_id
 
 
 def parse_index(path) -> tuple[list[dict], list[IndexIssue]]:

@@ -232,13 +232,19 @@ def _planned_frames(job, out_dir: str) -> list[dict]:
     return out
 
 
-def write_plan_index(job, out_dir: str) -> dict:
-    """(Re)write ``plan.json`` from the frames on disk, under a lock so shards do not race."""
+def write_plan_doc(out_dir: str, name: str, seed: int, n_frames: int, frames) -> dict:
+    """Write ``plan.json`` (frames sorted by id) under the planner's lock; the one writer of the format."""
+    frames = sorted(frames, key=lambda fr: fr["id"])
     with _Lock(os.path.join(out_dir, ".plan.lock")):
-        doc = {"format": PLAN_FORMAT, "version": PLAN_VERSION, "job": job.name, "seed": job.seed,
-               "n_frames": job.frames, "frames": _planned_frames(job, out_dir)}
+        doc = {"format": PLAN_FORMAT, "version": PLAN_VERSION, "job": name, "seed": seed,
+               "n_frames": n_frames, "frames": frames}
         _atomic_write_text(os.path.join(out_dir, "plan.json"), json.dumps(doc, indent=1) + "\n")
     return doc
+
+
+def write_plan_index(job, out_dir: str) -> dict:
+    """(Re)write ``plan.json`` from the frames on disk, under a lock so shards do not race."""
+    return write_plan_doc(out_dir, job.name, job.seed, job.frames, _planned_frames(job, out_dir))
 
 
 def _keep_folder_planner(job, out_dir: str):
