@@ -30,7 +30,7 @@ demo: $(STAMP)
 	$(VENV)/bin/hoi demo --out $(OUT)
 
 test: $(STAMP)
-	$(PY) -m pytest -n $(JOBS) tests
+	$(PY) -m pytest -n $(JOBS) --dist loadgroup tests
 
 doctor: $(STAMP)
 	$(VENV)/bin/hoi doctor

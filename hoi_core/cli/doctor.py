@@ -94,7 +94,7 @@ def check_bpy_render() -> tuple[bool, str]:
 def run(args) -> int:
     rows: list[tuple[str, bool, str]] = []
     for mod, label in [("numpy", "numpy"), ("torch", "torch"), ("bpy", "bpy"),
-                       ("trimesh", "trimesh"), ("OpenEXR", "OpenEXR")]:
+                       ("trimesh", "trimesh"), ("OpenEXR", "OpenEXR"), ("ray", "ray (--ray)")]:
         ok, v = _version(mod)
         rows.append((label, ok, v if ok else f"{v}; {FIX_INSTALL}"))
     ok_np, v_np = _version("numpy")
