@@ -36,7 +36,10 @@ def add_ray_arguments(p, render: bool) -> None:
                    help="with --ray local: CPUs of the local instance (default: all cores)")
     if render:
         g.add_argument("--cpus-per-task", type=positive_int, default=1,
-                       help="CPUs a render task reserves (Cycles threads; default 1); a plan task takes 1")
+                       help="CPUs a frame's task reserves (Cycles threads; default 1)")
+        g.add_argument("--gpus-per-task", type=float, default=None,
+                       help="GPUs a frame's task reserves (default 1 with --device gpu, else 0; 0.5 puts two "
+                            "renders on one GPU)")
     g.add_argument("--max-retries", type=non_negative_int, default=3,
                    help="Ray retries of a task whose worker died (default 3); a frame that raises is not retried")
 
@@ -50,6 +53,7 @@ def run_ray(args, stages) -> int:
         raise InputError("--limit is for local runs; with --ray use --shard i/n to run part of a job")
     rep = ray_jobs.run(args.job, args.out, address=args.ray, shard=args.shard, stages=stages,
                        device=getattr(args, "device", "auto"), cpus_per_task=getattr(args, "cpus_per_task", 1),
+                       gpus_per_task=getattr(args, "gpus_per_task", None),
                        blender=getattr(args, "blender", None), grasp_cache=args.grasp_cache,
                        progress=not args.no_progress, max_retries=args.max_retries, num_cpus=args.ray_cpus)
     print(rep.summary(), file=sys.stderr)

@@ -65,8 +65,8 @@ def run(args) -> int:
         if args.threads is not None:
             raise InputError("--threads: with --ray a render task uses --cpus-per-task threads")
         return run_ray(args, ("plan", "render"))
-    if args.ray_cpus is not None or args.cpus_per_task != 1:
-        raise InputError("--ray-cpus and --cpus-per-task: only with --ray")
+    if args.ray_cpus is not None or args.cpus_per_task != 1 or args.gpus_per_task is not None:
+        raise InputError("--ray-cpus, --cpus-per-task and --gpus-per-task: only with --ray")
     shard = parse_shard(args.shard)
     rep = plan_job(args.job, args.out, shard=shard, progress=not args.no_progress, grasp_cache=args.grasp_cache)
     for fid, err in rep.failed:

@@ -209,7 +209,7 @@ def connect(address: str, num_cpus: int | None = None):
 
 def run(job_path, out_dir, address: str = LOCAL, shard=None, stages=("plan", "render"), device: str = "auto",
         cpus_per_task: int = 1, blender: str | None = None, grasp_cache=None, progress: bool = True,
-        max_retries: int = 3, num_cpus: int | None = None) -> RayReport:
+        max_retries: int = 3, num_cpus: int | None = None, gpus_per_task: float | None = None) -> RayReport:
     """Plan (and render) the frames of ``job_path`` (those of ``shard``) into ``out_dir`` on Ray."""
     from hoi_core.scene.job import load_job
     from hoi_core.scene.plan import (_install_job, _keep_folder_planner, _remove_leftovers, frame_is_planned,
@@ -224,6 +224,13 @@ def run(job_path, out_dir, address: str = LOCAL, shard=None, stages=("plan", "re
     if max_retries < 0:
         raise InputError(f"--max-retries {max_retries}: must be >= 0")
     rendering = "render" in stages
+    if gpus_per_task is None:
+        gpus_per_task = 1.0 if rendering and device == "gpu" else 0.0
+    import math
+    if not (math.isfinite(gpus_per_task) and 0 <= gpus_per_task <= 64):
+        raise InputError(f"--gpus-per-task {gpus_per_task}: must be a number of GPUs >= 0")
+    if gpus_per_task > 1 and gpus_per_task != int(gpus_per_task):
+        raise InputError(f"--gpus-per-task {gpus_per_task}: above 1, a whole number (Ray's rule)")
     probe(address)
     if num_cpus is not None and address != LOCAL:
         raise InputError("--ray-cpus sizes a local Ray instance (--ray local); a cluster has the CPUs "
@@ -257,6 +264,11 @@ def run(job_path, out_dir, address: str = LOCAL, shard=None, stages=("plan", "re
         return rep
     try:
         ray = connect(address, num_cpus)
+        try:
+            _check_feasible(ray, cpus_per_task if rendering else 1, gpus_per_task if rendering else 0)
+        except InputError:
+            ray.shutdown()
+            raise
     except InputError:
         if created:   # leave no folder behind that holds only job.toml
             shutil.rmtree(out_dir, ignore_errors=True)
@@ -264,7 +276,7 @@ def run(job_path, out_dir, address: str = LOCAL, shard=None, stages=("plan", "re
     try:
         rep.cluster_cpus = float(ray.cluster_resources().get("CPU", 0.0))
         task = ray.remote(frame_task).options(
-            num_cpus=cpus_per_task if rendering else 1, num_gpus=1 if rendering and device == "gpu" else 0,
+            num_cpus=cpus_per_task if rendering else 1, num_gpus=gpus_per_task if rendering else 0,
             max_retries=max_retries, retry_exceptions=False, name="hoi-frame")
         job_ref = ray.put(job)
         refs = {task.remote(job_ref, out_dir, i, cache, rendering, device, cpus_per_task, blender): job.frame_id(i)
@@ -305,6 +317,16 @@ def run(job_path, out_dir, address: str = LOCAL, shard=None, stages=("plan", "re
         ray.shutdown()
         rep.seconds = time.perf_counter() - t0
     return rep
+
+
+def _check_feasible(ray, cpus: float, gpus: float) -> None:
+    """A task no node can hold would wait for ever: say so instead."""
+    nodes = [n.get("Resources", {}) for n in ray.nodes() if n.get("Alive")]
+    if not any(r.get("CPU", 0) >= cpus and r.get("GPU", 0) >= gpus for r in nodes):
+        most = max(((r.get("CPU", 0), r.get("GPU", 0)) for r in nodes), default=(0, 0))
+        raise InputError(f"--ray: no node of the cluster has {cpus:g} CPU(s) and {gpus:g} GPU(s) for a task "
+                         f"(the largest has {most[0]:g} CPUs, {most[1]:g} GPUs); lower --cpus-per-task, or "
+                         "--gpus-per-task / --device gpu need GPU nodes")
 
 
 def _bar(enabled: bool, total: int, initial: int, rendering: bool):

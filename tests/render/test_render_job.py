@@ -147,6 +147,23 @@ def test_bad_plan_and_shard_are_named_errors(tmp_path):
     assert r.returncode == 2 and "--shard" in r.stderr
 
 
+def test_frames_option_renders_only_the_named_planned_frames(reference, tmp_path):
+    """``--frames`` (what a Ray task runs): only those frames, identical to the full run; an id that
+    is not planned, or not a plain folder name, is a named error."""
+    scenes.write_job(tmp_path, 4, **KW)
+    r = subprocess.run(_cmd(tmp_path, "--frames", "000002,000000"), cwd=REPO, capture_output=True, text=True,
+                       timeout=120)
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert json.loads(r.stdout.strip().splitlines()[-1]) == {"rendered": 2, "failed": 0, "skipped": 0, "total": 2}
+    assert sorted(_index_ids(tmp_path)) == ["000000", "000002"]
+    for fid in ("000000", "000002"):
+        for rel in ("views/01/rgb.png", "views/00/depth.exr", "annotations.json"):
+            assert filecmp.cmp(reference / "frames" / fid / rel, tmp_path / "frames" / fid / rel, shallow=False)
+    for bad, msg in (("000009", "000009 not planned"), ("../x", "--frames must list frame ids"), (",", "--frames")):
+        r = subprocess.run(_cmd(tmp_path, "--frames", bad), cwd=REPO, capture_output=True, text=True, timeout=60)
+        assert r.returncode == 2 and msg in r.stderr, r.stderr[-1000:]
+
+
 def test_renders_with_only_bpy_numpy_and_the_standard_library(reference, tmp_path):
     """A stock Blender has no torch/trimesh/scipy/skimage/PIL/OpenEXR/tqdm: block them all."""
     from hoi_core.data import format as fmt

@@ -226,6 +226,8 @@ def test_joins_a_running_cluster_by_address(ref, tmp_path):
     (["--ray-cpus", "2"], "--ray-cpus"),
     (["--ray", "local", "--threads", "2"], "--threads: with --ray"),
     (["--cpus-per-task", "2"], "only with --ray"),
+    (["--ray", "local", "--ray-cpus", "2", "--cpus-per-task", "3"], "no node of the cluster has 3 CPU(s)"),
+    (["--ray", "local", "--gpus-per-task", "1.5"], "above 1, a whole number"),
 ])
 def test_bad_ray_arguments_fail_clearly_and_write_nothing(ref, tmp_path, args, msg):
     out = tmp_path / "bad"
