@@ -121,11 +121,17 @@ def is_rendered(out_dir: str, fid: str, indexed: set | None = None) -> bool:
 
 
 def frame_task(job, out_dir: str, i: int, grasp_cache: str | None, render: bool, device: str = "auto",
-               threads: int | None = None, blender: str | None = None) -> dict:
+               threads: int | None = None, blender: str | None = None, job_toml: bytes | None = None) -> dict:
     """One Ray task: plan frame ``i`` (unless planned), then render it (unless rendered) on the same
-    node, so a node's own output folder holds both. Returns {"id", "planned", "rendered", "error"?}."""
+    node, so a node's own output folder holds both (with ``job_toml``, the job file's bytes, written
+    there when missing). Returns {"id", "planned", "rendered", "error"?}."""
     from hoi_core.scene.plan import write_plan_index
 
+    os.makedirs(out_dir, exist_ok=True)
+    if job_toml is not None and not os.path.exists(os.path.join(out_dir, "job.toml")):
+        from hoi_core import atomic   # a node's own copy of DIR must say which job it holds (for the merge)
+
+        atomic.write_bytes(os.path.join(out_dir, "job.toml"), job_toml)
     res = plan_task(job, out_dir, i, grasp_cache)
     if res.get("error") or not render:
         return res
@@ -279,8 +285,10 @@ def run(job_path, out_dir, address: str = LOCAL, shard=None, stages=("plan", "re
             num_cpus=cpus_per_task if rendering else 1, num_gpus=gpus_per_task if rendering else 0,
             max_retries=max_retries, retry_exceptions=False, name="hoi-frame")
         job_ref = ray.put(job)
-        refs = {task.remote(job_ref, out_dir, i, cache, rendering, device, cpus_per_task, blender): job.frame_id(i)
-                for i in todo}
+        with open(os.path.join(out_dir, "job.toml"), "rb") as f:
+            toml_ref = ray.put(f.read())
+        refs = {task.remote(job_ref, out_dir, i, cache, rendering, device, cpus_per_task, blender, toml_ref):
+                job.frame_id(i) for i in todo}
         bar = _bar(progress, len(refs), len(shard_frames(job.frames, shard)) - len(todo), rendering)
         try:
             while refs:

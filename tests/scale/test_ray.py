@@ -295,3 +295,21 @@ def test_merge_refuses_conflicts_and_other_jobs_before_writing(ref, shards, tmp_
     r = _hoi("dataset", "merge", shards / "s0", tmp_path / "nope", "--out", tmp_path / "m3")
     assert r.returncode == 2 and "no such folder" in r.stderr
     assert not (tmp_path / "m2").exists() and not (tmp_path / "m3").exists()
+
+
+def test_a_nodes_own_copy_holds_its_frames_and_the_job_and_merges(ref, tmp_path):
+    """Per-node output: what a worker writes into a folder the driver never touched (called here
+    without Ray, as a worker calls it) is a job folder of its own that merges into the dataset."""
+    from hoi_core.scale.ray_jobs import frame_task
+    from hoi_core.scene.job import load_job
+
+    job = load_job(ref / "job.toml")
+    toml = (ref / "job.toml").read_bytes()
+    for node, frames in (("n1", [0, 2]), ("n2", [1])):
+        for i in frames:
+            res = frame_task(job, str(tmp_path / node), i, str(ref / "grasps"), True, threads=1, job_toml=toml)
+            assert res.get("planned") and res.get("rendered") and not res.get("error"), res
+    assert (tmp_path / "n2" / "job.toml").read_bytes() == toml
+    rep = merge_datasets([tmp_path / "n1", tmp_path / "n2"], tmp_path / "m")
+    assert sorted(rep.frames_added) == IDS
+    _same(ref / "local", tmp_path / "m")
