@@ -13,7 +13,7 @@
 """
 from __future__ import annotations
 
-from hoi_core.cli.args import positive_int
+from hoi_core.cli.args import parse_shard as parse_shard_text, positive_int
 
 import json
 import os
@@ -31,15 +31,13 @@ class JobError(RuntimeError):
 
 
 def parse_shard(text: str | None) -> tuple[int, int]:
+    """``--shard i/n`` → (i, n) (``hoi_core.cli.args.parse_shard``); ``None`` → (0, 1)."""
     if text is None:
         return 0, 1
     try:
-        i, n = (int(x) for x in str(text).split("/"))
-    except ValueError:
-        raise JobError(f"--shard must look like i/n (e.g. 0/4), got {text!r}") from None
-    if n < 1 or not 0 <= i < n:
-        raise JobError(f"--shard {text}: need 0 <= i < n")
-    return i, n
+        return parse_shard_text(text)
+    except ValueError as e:
+        raise JobError(str(e)) from None
 
 
 def load_plan(root: str) -> list[dict]:

@@ -105,3 +105,22 @@ def torch_device(text: str) -> str:
         return t
     hint = " (the trainers call the GPU 'cuda'; 'gpu' is `hoi render`'s name)" if t == "gpu" else ""
     raise argparse.ArgumentTypeError(f"{text!r}: choose auto, cpu, cuda or cuda:N{hint}")
+
+
+def parse_shard(text) -> tuple[int, int]:
+    """``--shard i/n`` (also a tuple ``(i, n)``) → ``(i, n)`` with 0 <= i < n: this process takes the
+    items whose index k has k % n == i. The one shard parser (planner, renderer, banks); raises
+    ``ValueError`` with a message naming ``--shard``, which each caller turns into its error type."""
+    if isinstance(text, tuple) and len(text) == 2:
+        i, n = text
+    else:
+        try:
+            a, b = str(text).split("/")
+            i, n = int(a), int(b)
+        except ValueError:
+            raise ValueError(f"--shard: expected i/n with integers (e.g. 0/4), got {text!r}") from None
+    if isinstance(i, bool) or isinstance(n, bool) or not isinstance(i, int) or not isinstance(n, int) \
+            or n < 1 or not 0 <= i < n:
+        raise ValueError(f"--shard {text if isinstance(text, str) else f'{i}/{n}'}: need 0 <= i < n")
+    return i, n
+

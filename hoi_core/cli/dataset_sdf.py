@@ -86,13 +86,10 @@ def run_samples(args) -> int:
 
 
 def run_bank(args) -> int:
-    from hoi_core.errors import InputError
+    from hoi_core.scene.plan import parse_shard
     from hoi_core.train.sdf_bank import BankSettings, build_bank
 
-    try:
-        k, m = (int(x) for x in args.shard.split("/"))
-    except ValueError:
-        raise InputError(f"--shard {args.shard!r}: expected i/n, e.g. 0/2") from None
+    k, m = parse_shard(args.shard)
     cats = tuple(c.strip() for c in args.categories.split(",") if c.strip())
     st = BankSettings(res=args.res, categories=cats, template_split=args.template_split,
                       templates=tuple(args.templates))

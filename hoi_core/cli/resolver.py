@@ -75,13 +75,10 @@ def register(sub) -> None:
 
 
 def run_hull_bank(args) -> int:
-    from hoi_core.errors import InputError
+    from hoi_core.scene.plan import parse_shard
     from hoi_core.train.hull_bank import HullBankSettings, build_hull_bank
 
-    try:
-        k, m = (int(x) for x in args.shard.split("/"))
-    except ValueError:
-        raise InputError(f"--shard {args.shard!r}: expected i/n, e.g. 0/2") from None
+    k, m = parse_shard(args.shard)
     cats = tuple(c.strip() for c in args.categories.split(",") if c.strip())
     st = HullBankSettings(res=args.res, views=_pair(args.views, "views"), size=_pair(args.size, "size"),
                           new_object_prob=args.new_object_prob, categories=cats, corrupt_prob=args.corrupt_prob,

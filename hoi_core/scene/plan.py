@@ -75,20 +75,15 @@ class PlanReport:
 
 def parse_shard(text) -> tuple[int, int] | None:
     """``"i/n"`` (0 <= i < n) → (i, n); ``None`` → ``None``. Shard i holds frames with
-    index % n == i."""
+    index % n == i (``hoi_core.cli.args.parse_shard``)."""
+    from hoi_core.cli.args import parse_shard as parse
+
     if text is None:
         return None
-    if isinstance(text, tuple):
-        i, n = text
-    else:
-        try:
-            a, b = str(text).split("/")
-            i, n = int(a), int(b)
-        except ValueError:
-            raise InputError(f"--shard: expected i/n with integers (e.g. 0/4), got {text!r}") from None
-    if n < 1 or not 0 <= i < n:
-        raise InputError(f"--shard: need 0 <= i < n, got {i}/{n}")
-    return i, n
+    try:
+        return parse(text)
+    except ValueError as e:
+        raise InputError(str(e)) from None
 
 
 def shard_frames(n_frames: int, shard) -> list[int]:

@@ -194,3 +194,30 @@ def test_dataset_side_json_readers_not_utf8_or_deep(tmp_path):
         assert "annotations.json" in rep["failed"][0][1] and "not valid JSON" in rep["failed"][0][1]
         with pytest.raises(InputError, match="not valid JSON"):
             frame_wTh(frame)
+
+
+@pytest.mark.parametrize("shard", ["2/2", "1/0", "a/b", "1", "-1/2"])
+@pytest.mark.parametrize("argv", [
+    ["plan", "job.toml", "--out", "o"],
+    ["dataset", "sdf-bank", "--out", "b", "--templates", "t", "--n", "2"],
+    ["dataset", "hull-bank", "--out", "b", "--templates", "t", "--n", "2"],
+])
+def test_one_shard_parser_names_the_option(argv, shard, tmp_path, capsys, monkeypatch):
+    """Issue 17 (one shard parser, four before): the planner, the renderer and both banks read --shard
+    the same way, and nothing is created for a bad one."""
+    monkeypatch.chdir(tmp_path)
+    if argv[0] == "plan":
+        (tmp_path / "job.toml").write_text("[job]\nname = 'x'\nframes = 2\nseed = 1\n")
+    assert main([*argv, f"--shard={shard}"]) == 2
+    err = capsys.readouterr().err
+    assert "--shard" in err and "Traceback" not in err
+    assert not (tmp_path / "o").exists() and not (tmp_path / "b").exists()
+
+
+def test_renderer_shard_parser_is_the_same_rule():
+    from render_jobs.job import JobError, parse_shard
+
+    assert parse_shard("1/3") == (1, 3) and parse_shard(None) == (0, 1)
+    for bad in ("2/2", "1/0", "a/b", "1"):
+        with pytest.raises(JobError, match="--shard"):
+            parse_shard(bad)
