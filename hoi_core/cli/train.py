@@ -1,4 +1,8 @@
-"""``hoi train ae`` (P-VQ-VAE per part) and ``hoi train svho`` (the per-view classifier)."""
+"""``hoi train ae`` (P-VQ-VAE per part), ``hoi train svho`` (the per-view classifier) and ``hoi train ihoi``.
+
+All three also train data-parallel: ``torchrun --nproc_per_node N -m hoi_core train ae ... --ddp``
+(:mod:`hoi_core.train.ddp`; ``--batch`` is then the global batch).
+"""
 from __future__ import annotations
 
 from hoi_core.cli.args import non_negative_float, non_negative_int, positive_float, positive_int, torch_device
@@ -48,6 +52,11 @@ def _common_no_dataset(p: argparse.ArgumentParser, steps: int, batch: int = 8, l
     p.add_argument("--device", type=torch_device, default="auto", help="auto (cuda if available), cpu, cuda")
     p.add_argument("--threads", type=non_negative_int, default=0, help="torch CPU threads (0 = torch's default)")
     p.add_argument("--quiet", action="store_true")
+    p.add_argument("--ddp", action="store_true",
+                   help="data-parallel training, one process per worker: start the command with "
+                        "`torchrun --nproc_per_node N -m hoi_core train ...`; --batch is the global batch "
+                        "(divisible by the number of processes); Gloo on CPU, NCCL on CUDA "
+                        "(train ae, svho and ihoi)")
 
 
 def check_common(args) -> None:
@@ -67,6 +76,11 @@ def check_common(args) -> None:
         raise InputError(f"--threads {args.threads}: must be >= 0")
     if args.device not in ("auto", "cpu") and not args.device.startswith("cuda"):
         raise InputError(f"--device {args.device!r}: choose auto, cpu or cuda[:N]")
+    if getattr(args, "ddp", False) and not getattr(args, "ddp_supported", False):
+        from hoi_core.train.ddp import SUPPORTED
+        name = getattr(args, "train_command", None) or "this trainer"
+        raise InputError(f"--ddp: `hoi train {name}` does not support data-parallel training yet "
+                         f"(supported: {', '.join(f'train {t}' for t in SUPPORTED)}); drop --ddp")
 
 
 def register(sub):
@@ -76,7 +90,7 @@ def register(sub):
                      description="Train the patchwise VQ-VAE on frames/*/sdf_<res>.npz of one part.")
     _common(p, 2000)
     p.add_argument("--part", required=True, choices=["hand", "object"])
-    p.set_defaults(func=cmd_ae)
+    p.set_defaults(func=cmd_ae, ddp_supported=True)
     p = g.add_parser("svho", help="train the SVHO per-view classifier (single view)",
                      description="Train SVHO on (view, latent cube) pairs; targets come from the two autoencoders.")
     _common(p, 3000)
@@ -86,7 +100,7 @@ def register(sub):
     p.add_argument("--jitter", type=non_negative_float, default=0.15, help="brightness/contrast/colour jitter amplitude (0 = off)")
     p.add_argument("--crop-jitter", type=non_negative_float, default=0.0,
                    help="random crop scale/shift around the grid, as a fraction of the crop (0 = off; 0.1 typical)")
-    p.set_defaults(func=cmd_svho)
+    p.set_defaults(func=cmd_svho, ddp_supported=True)
     p = g.add_parser("ihoi", help="train iHOI (object SDF from image crops + hand articulation)",
                      description="Train the iHOI network on rendered views: exact object SDF samples per frame "
                                  "(computed once, frames/<id>/sdf_samples_<n>.npz), the annotated hand with "
@@ -104,7 +118,7 @@ def register(sub):
                    help="wrist-frame noise: rotation σ per axis in degrees (default 5)")
     p.add_argument("--wrist-trans", type=non_negative_float, default=0.01,
                    help="wrist-frame noise: translation σ per axis in metres (default 0.01)")
-    p.set_defaults(func=cmd_ihoi)
+    p.set_defaults(func=cmd_ihoi, ddp_supported=True)
 
 
 def _threads(n):
@@ -121,8 +135,9 @@ def cmd_ae(args) -> int:
                  lr=args.lr, seed=args.seed, split=None if args.split == "all" else args.split,
                  resume=args.resume, ckpt_every=args.ckpt_every, log_every=args.log_every,
                  device=args.device, overrides=_overrides(args.set), quiet=args.quiet,
-                 init=args.init)
-    print(f"checkpoint: {r['checkpoint']} (step {r['step']})")
+                 init=args.init, ddp=args.ddp)
+    if not r.get("rank"):
+        print(f"checkpoint: {r['checkpoint']} (step {r['step']})")
     return 0
 
 
@@ -134,8 +149,9 @@ def cmd_svho(args) -> int:
                    batch=args.batch, lr=args.lr, seed=args.seed, split=None if args.split == "all" else args.split,
                    resume=args.resume, ckpt_every=args.ckpt_every, log_every=args.log_every, device=args.device,
                    backbone=args.backbone, overrides=_overrides(args.set), jitter=args.jitter,
-                   crop_jitter=args.crop_jitter, quiet=args.quiet, init=args.init)
-    print(f"checkpoint: {r['checkpoint']} (step {r['step']})")
+                   crop_jitter=args.crop_jitter, quiet=args.quiet, init=args.init, ddp=args.ddp)
+    if not r.get("rank"):
+        print(f"checkpoint: {r['checkpoint']} (step {r['step']})")
     return 0
 
 
@@ -148,6 +164,7 @@ def cmd_ihoi(args) -> int:
                    ckpt_every=args.ckpt_every, log_every=args.log_every, device=args.device, backbone=args.backbone,
                    overrides=_overrides(args.set), jitter=args.jitter, crop_jitter=args.crop_jitter,
                    theta_jitter=args.theta_jitter, wrist_rot_deg=args.wrist_rot_deg, wrist_trans=args.wrist_trans,
-                   n_samples=args.samples, quiet=args.quiet, init=args.init)
-    print(f"checkpoint: {r['checkpoint']} (step {r['step']})")
+                   n_samples=args.samples, quiet=args.quiet, init=args.init, ddp=args.ddp)
+    if not r.get("rank"):
+        print(f"checkpoint: {r['checkpoint']} (step {r['step']})")
     return 0

@@ -30,13 +30,17 @@ LOG = "log.jsonl"
 _NEW_RUNS: list[Path] = []
 
 
-def prepare_run(out, resume: bool) -> Path:
+def prepare_run(out, resume: bool, create: bool = True) -> Path:
+    """Check ``out`` for a new run or a ``resume``; create it (``create``; the ranks of a data-parallel
+    run other than rank 0 only check, rank 0 writes)."""
     out = Path(out)
     if (out / STATE).exists() and not resume:
         raise InputError(f"--out {out}: holds a training run already; pass --resume to continue it "
                          "or choose another folder")
     if resume and not (out / STATE).exists():
         raise InputError(f"--resume: {out / STATE} not found (nothing to resume)")
+    if not create:
+        return out
     if not out.exists():
         _NEW_RUNS.append(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -146,10 +150,16 @@ def draw(rng: np.random.Generator, order: list, pos: int, n: int, batch: int):
 
 
 class Progress:
-    """One line per ``every`` steps (and the last): step, losses, samples/s, ETA; also log.jsonl."""
+    """One line per ``every`` steps (and the last): step, losses, samples/s, ETA; also log.jsonl.
 
-    def __init__(self, run: Path, total: int, start: int, batch: int, every: int, quiet: bool = False):
+    A data-parallel run passes ``reduce`` (every rank's accumulated logs → their mean over ranks, a
+    collective called by every rank at each logged step) and ``write`` False on all ranks but rank 0;
+    ``batch`` is then the global batch."""
+
+    def __init__(self, run: Path, total: int, start: int, batch: int, every: int, quiet: bool = False,
+                 reduce=None, write: bool = True):
         self.run, self.total, self.start, self.batch, self.every, self.quiet = run, total, start, batch, every, quiet
+        self.reduce, self.write = reduce, write
         self.t0 = time.perf_counter()
         self.acc: dict = {}
         self.n = 0
@@ -160,12 +170,17 @@ class Progress:
         self.n += 1
         if step % self.every and step != self.total:
             return None
+        if self.reduce is not None:
+            self.acc = self.reduce(self.acc)
         dt = time.perf_counter() - self.t0
         done = step - self.start
         sps = done * self.batch / max(dt, 1e-9)
         eta = (self.total - step) * self.batch / max(sps, 1e-9)
         rec = {"step": step, **{k: v / self.n for k, v in self.acc.items()},
                "samples_per_s": round(sps, 2), "elapsed_s": round(dt, 1)}
+        if not self.write:
+            self.acc, self.n = {}, 0
+            return rec
         with open(self.run / LOG, "a") as f:
             f.write(json.dumps(rec) + "\n")
         if not self.quiet:

@@ -16,6 +16,13 @@
 4. Augmentation: crop scale/shift jitter (intrinsics follow, as in ``hoi train svho``), colour jitter.
 
 Resume, safetensors checkpoints, ``--device`` and the log come from :mod:`hoi_core.train.common`.
+
+``ddp`` (``torchrun ... train ihoi ... --ddp``, :mod:`hoi_core.train.ddp`): rank 0 computes missing SDF
+sample files first; every rank then prepares the whole batch (the same generator draws for views,
+noise and jitter) and runs its block; the mask cross-entropy (a mean over the block's valid views,
+whose number varies) is rescaled by the block's share of the batch's views and the backbone's
+BatchNorm uses whole-batch statistics, so the run equals a one-process run with the same (global)
+``batch``.
 """
 from __future__ import annotations
 
@@ -55,7 +62,26 @@ def train_ihoi(dataset, out, preset: str = "cpu", steps: int = 4000, batch: int 
                log_every: int = 20, device: str = "auto", backbone: str | None = None,
                overrides: dict | None = None, jitter: float = 0.25, crop_jitter: float = 0.1,
                theta_jitter: float = 0.1, wrist_rot_deg: float = 5.0, wrist_trans: float = 0.01,
-               n_samples: int = 20_000, quiet: bool = False, init: str | None = None) -> dict:
+               n_samples: int = 20_000, quiet: bool = False, init: str | None = None, ddp: bool = False) -> dict:
+    """``ddp``: one process of a torchrun job (``batch`` is the global batch)."""
+    from hoi_core.train import ddp as ddp_mod
+
+    for name, v in (("jitter", jitter), ("crop-jitter", crop_jitter), ("theta-jitter", theta_jitter),
+                    ("wrist-rot-deg", wrist_rot_deg), ("wrist-trans", wrist_trans)):
+        if not (np.isfinite(v) and v >= 0):
+            raise InputError(f"--{name} {v}: must be a finite number >= 0")
+    with ddp_mod.setup(ddp, device, batch, quiet) as ctx:
+        r = _train_ihoi(ctx, dataset, out, preset, steps, batch, lr, seed, split, resume, ckpt_every, log_every,
+                         backbone, overrides, jitter, crop_jitter, theta_jitter, wrist_rot_deg, wrist_trans,
+                         n_samples, quiet or not ctx.is_main, init)
+        if ctx.distributed:
+            r["rank"] = ctx.rank        # the CLI prints on rank 0 only
+        return r
+
+
+def _train_ihoi(ctx, dataset, out, preset, steps, batch, lr, seed, split, resume, ckpt_every, log_every, backbone,
+                overrides, jitter, crop_jitter, theta_jitter, wrist_rot_deg, wrist_trans, n_samples, quiet,
+                init) -> dict:
     import torch
 
     from hoi_core.hand import limits as hand_limits
@@ -66,12 +92,8 @@ def train_ihoi(dataset, out, preset: str = "cpu", steps: int = 4000, batch: int 
     from hoi_core.models.svho import crop_to_grid
     from hoi_core.train.views2d import colour_jitter
 
-    for name, v in (("jitter", jitter), ("crop-jitter", crop_jitter), ("theta-jitter", theta_jitter),
-                    ("wrist-rot-deg", wrist_rot_deg), ("wrist-trans", wrist_trans)):
-        if not (np.isfinite(v) and v >= 0):
-            raise InputError(f"--{name} {v}: must be a finite number >= 0")
-    run = common.prepare_run(out, resume)
-    dev = common.resolve_device(device)
+    run = common.prepare_run(out, resume, create=ctx.is_main)
+    dev = ctx.device
     torch.manual_seed(seed)
     info0: dict = {}
     if resume:
@@ -93,7 +115,11 @@ def train_ihoi(dataset, out, preset: str = "cpu", steps: int = 4000, batch: int 
     if not frames:
         raise InputError(f"--dataset {', '.join(map(str, datasets))}: no frames in split {split!r}")
     t0 = time.perf_counter()
-    pts_all, sdf_all = pack_samples(frames, n_samples, quiet)
+    if ctx.is_main:                  # rank 0 writes the missing sample files, the others then read them
+        pts_all, sdf_all = pack_samples(frames, n_samples, quiet)
+    ctx.barrier()
+    if not ctx.is_main:
+        pts_all, sdf_all = pack_samples(frames, n_samples, True)
     hands = [frame_hand(f) for f in frames]
     wThs = [frame_wTh(f) for f in frames]
     views = [view_names(f) for f in frames]
@@ -107,7 +133,9 @@ def train_ihoi(dataset, out, preset: str = "cpu", steps: int = 4000, batch: int 
     model.to(dev).train()
     opt = torch.optim.Adam(model.parameters(), lr=lr)
     rng, gen, step, order, pos = common.generators(run, resume, opt, seed, model)
-    prog = common.Progress(run, steps, step, batch, log_every, quiet)
+    net = ctx.wrap(model, unused=True)        # backbone stages past the sampled feature layers get no gradient
+    prog = common.Progress(run, steps, step, batch, log_every, quiet, reduce=ctx.mean if ctx.distributed else None,
+                           write=ctx.is_main)
     info = {"dataset": [str(Path(d).resolve()) for d in datasets], "split": split, "n_frames": len(frames),
             "n_views": len(samples), "n_samples": n_samples, "seed": seed, "lr": lr, "batch": batch,
             "device": str(dev), "jitter": jitter, "crop_jitter": crop_jitter, "theta_jitter": theta_jitter,
@@ -118,9 +146,10 @@ def train_ihoi(dataset, out, preset: str = "cpu", steps: int = 4000, batch: int 
     S = cfg.image_size
     cache: dict = {}
 
-    def save(step_now: int):
+    def save(step_now: int, extra: dict):
         copy.deepcopy(model).to("cpu").save(run / common.MODEL, info={
-            **info, "step": step_now, "train_s": round(time.perf_counter() - t_start + info0.get("train_s", 0), 1)})
+            **info, "step": step_now, "train_s": round(time.perf_counter() - t_start + info0.get("train_s", 0), 1),
+            **extra})
         common.save_train_state(run / common.STATE, step_now, opt, rng, gen,
                                 {"order": [int(i) for i in order], "pos": pos}, model)
 
@@ -175,22 +204,27 @@ def train_ihoi(dataset, out, preset: str = "cpu", steps: int = 4000, batch: int 
                                           where=f"{frames[fi]}/views/{vname}", margin=margin, shift=shift,
                                           remap=remap_mask4)
                 imgs[b, j], Ks[b, j], cThs[b, j], masks[b, j], valid[b, j] = img, Kc, cTh, m, True
-        img_t = torch.from_numpy(imgs).to(dev)
-        if jitter > 0:
+        img_t = torch.from_numpy(imgs)
+        if jitter > 0:       # on the CPU, where the generator is (then moved)
             img_t = colour_jitter(img_t.flatten(0, 1), gen, jitter).view_as(img_t)
-        pts_t = torch.from_numpy(pts).to(dev)
-        pose_t = torch.from_numpy(poses).float().to(dev)
+        sh = ctx.shard       # this rank's block of the prepared batch (all of it in one process)
+        img_t = sh(img_t).to(dev)
+        pts_t = torch.from_numpy(sh(pts)).to(dev)
+        pose_t = torch.from_numpy(sh(poses)).float().to(dev)
+        betas, sides, valid = sh(betas), sh(sides), sh(valid)
         hand = None
         if cfg.embed == "joints":
             outs = []
-            for b in range(B):   # one side per sample (every hand of a batch is usually right)
+            for b in range(len(sides)):   # one side per sample (every hand of a batch is usually right)
                 hm = hand_models[sides[b]].to(dev)
                 outs.append(hand_frame_output(hm, pose_t[b:b + 1], torch.from_numpy(betas[b:b + 1]).float().to(dev)))
             hand = _stack_outputs(outs)
         t_data = time.perf_counter() - td
-        out_d = model(img_t, torch.from_numpy(Ks).float().to(dev), torch.from_numpy(cThs).float().to(dev),
-                      torch.from_numpy(valid).to(dev), pts_t, hand=hand, hand_pose=pose_t)
-        loss, logs = model.loss(out_d, torch.from_numpy(sdf).to(dev), torch.from_numpy(masks).flatten(0, 1).to(dev))
+        out_d = net(img_t, torch.from_numpy(sh(Ks)).float().to(dev), torch.from_numpy(sh(cThs)).float().to(dev),
+                    torch.from_numpy(valid).to(dev), pts_t, hand=hand, hand_pose=pose_t)
+        targets = (out_d, torch.from_numpy(sh(sdf)).to(dev), torch.from_numpy(sh(masks)).flatten(0, 1).to(dev))
+        loss, logs = ddp_loss(ctx, model, *targets, n_views=int(valid.sum())) if ctx.distributed \
+            else model.loss(*targets)
         opt.zero_grad(set_to_none=True)
         loss.backward()
         opt.step()
@@ -198,8 +232,29 @@ def train_ihoi(dataset, out, preset: str = "cpu", steps: int = 4000, batch: int 
         logs["data_s"] = t_data
         prog.update(step, logs)
         if step % ckpt_every == 0 or step == steps:
-            save(step)
+            ctx.on_main(save, step, ctx.checkpoint_info(model))
     return {"run": str(run), "step": step, "checkpoint": str(run / common.MODEL)}
+
+
+def ddp_loss(ctx, model, out: dict, sdf_gt, masks, n_views: int):
+    """``IHOI.loss`` for one rank's block of a data-parallel batch: the SDF L1 and the sign accuracy are
+    means over equal blocks; the mask CE is a mean over the block's ``n_views`` valid views, rescaled
+    by the block's share of the batch's views (:meth:`hoi_core.train.ddp.Context.share`), so that DDP's
+    average over ranks is the whole batch's loss and gradient (and the averaged logs its values)."""
+    import torch
+    import torch.nn.functional as F
+
+    cfg = model.cfg
+    t = cfg.trunc
+    l_sdf = (out["sdf"] / t - sdf_gt.clamp(-t, t) / t).abs().mean()
+    total, logs = l_sdf, {"l1_sdf": float(l_sdf.detach())}
+    if masks is not None and cfg.mask_weight > 0:
+        l_m = F.cross_entropy(out["mask_logits"], masks[out["views"]]) * ctx.share(n_views)
+        total = total + cfg.mask_weight * l_m
+        logs["ce_mask"] = float(l_m.detach())
+    with torch.no_grad():
+        logs["sign_acc"] = float(((out["sdf"] < 0) == (sdf_gt < 0)).float().mean())
+    return total, logs
 
 
 def _stack_outputs(outs):

@@ -8,6 +8,12 @@
 3. Loss: weighted CE (empty index 0.25, others 0.75) for hand and object + ``mask_weight`` × mask CE.
 
 The checkpoint embeds both autoencoders, so ``hoi reconstruct`` needs only the SVHO file.
+
+``ddp`` (``torchrun ... train svho ... --ddp``, :mod:`hoi_core.train.ddp`): every rank encodes the
+targets and prepares the whole batch (crops, jitter: the same generator draws), then runs its block;
+the class-weighted cross-entropies are normalised by the whole batch's weight sum
+(:func:`ddp_loss`) and the backbone's BatchNorm uses whole-batch statistics, so the run equals a
+one-process run with the same (global) ``batch``.
 """
 from __future__ import annotations
 
@@ -54,20 +60,34 @@ def train_svho(dataset, ae_hand, ae_object, out, preset: str = "cpu", steps: int
                lr: float = 1e-3, seed: int = 0, split: str | None = "train", resume: bool = False,
                ckpt_every: int = 200, log_every: int = 20, device: str = "auto", backbone: str | None = None,
                overrides: dict | None = None, jitter: float = 0.15, crop_jitter: float = 0.0,
-               quiet: bool = False, init: str | None = None) -> dict:
+               quiet: bool = False, init: str | None = None, ddp: bool = False) -> dict:
     """``init``: start the backbone, pixel-aligned features and heads from an SVHO checkpoint
     (fine-tuning; its config is used) with the autoencoders of ``ae_hand``/``ae_object``; the codebooks
     should descend from the ones it was trained with (e.g. autoencoders fine-tuned with
-    ``hoi train ae --init`` from it), or its logits mean other codes."""
+    ``hoi train ae --init`` from it), or its logits mean other codes.
+    ``ddp``: one process of a torchrun job (``batch`` is the global batch)."""
+    from hoi_core.train import ddp as ddp_mod
+
+    if steps < 1 or batch < 1:
+        raise InputError("--steps and --batch must be positive")
+    with ddp_mod.setup(ddp, device, batch, quiet) as ctx:
+        r = _train_svho(ctx, dataset, ae_hand, ae_object, out, preset, steps, batch, lr, seed, split, resume,
+                         ckpt_every, log_every, backbone, overrides, jitter, crop_jitter,
+                         quiet or not ctx.is_main, init)
+        if ctx.distributed:
+            r["rank"] = ctx.rank        # the CLI prints on rank 0 only
+        return r
+
+
+def _train_svho(ctx, dataset, ae_hand, ae_object, out, preset, steps, batch, lr, seed, split, resume,
+                ckpt_every, log_every, backbone, overrides, jitter, crop_jitter, quiet, init) -> dict:
     import torch
 
     from hoi_core.models.configs import svho_config
     from hoi_core.models.svho import SVHO
 
-    if steps < 1 or batch < 1:
-        raise InputError("--steps and --batch must be positive")
-    run = common.prepare_run(out, resume)
-    dev = common.resolve_device(device)
+    run = common.prepare_run(out, resume, create=ctx.is_main)
+    dev = ctx.device
     torch.manual_seed(seed)
     if resume:
         model, meta = SVHO.load(run / common.MODEL)
@@ -119,7 +139,9 @@ def train_svho(dataset, ae_hand, ae_object, out, preset: str = "cpu", steps: int
     model.to(dev).train()
     opt = torch.optim.Adam(model.trainable_parameters(), lr=lr)
     rng, gen, step, order, pos = common.generators(run, resume, opt, seed, model)
-    prog = common.Progress(run, steps, step, batch, log_every, quiet)
+    net = ctx.wrap(model, unused=True)        # backbone stages past the sampled feature layers get no gradient
+    prog = common.Progress(run, steps, step, batch, log_every, quiet, reduce=ctx.mean if ctx.distributed else None,
+                           write=ctx.is_main)
     info = {"dataset": [str(Path(d).resolve()) for d in datasets], "split": split, "n_frames": len(frames),
             "n_views": len(samples), "seed": seed, "lr": lr, "batch": batch, "device": str(dev),
             "empty_fraction": round(empty_frac, 4), "jitter": jitter, "crop_jitter": crop_jitter,
@@ -127,9 +149,9 @@ def train_svho(dataset, ae_hand, ae_object, out, preset: str = "cpu", steps: int
             **({"init": info0["init"]} if "init" in info0 else {})}
     t_start = time.perf_counter()
 
-    def save(step_now: int):
+    def save(step_now: int, extra: dict):
         copy.deepcopy(model).to("cpu").save(run / common.MODEL, info={
-            **info, "step": step_now, "train_s": round(time.perf_counter() - t_start, 1)})
+            **info, "step": step_now, "train_s": round(time.perf_counter() - t_start, 1), **extra})
         common.save_train_state(run / common.STATE, step_now, opt, rng, gen,
                                 {"order": [int(i) for i in order], "pos": pos}, model)
 
@@ -155,17 +177,45 @@ def train_svho(dataset, ae_hand, ae_object, out, preset: str = "cpu", steps: int
             Ks.append(Kc)
             cThs.append(cTh)
             masks.append(m)
-        fidx = [fi for fi, _ in items]
-        img_t = torch.from_numpy(np.stack(imgs).astype(np.float32)).to(dev)
-        out = model(img_t, torch.from_numpy(np.stack(Ks)).float().to(dev),
-                    torch.from_numpy(np.stack(cThs)).float().to(dev))
-        loss, logs = model.loss(out, torch.from_numpy(z_h[fidx]).to(dev), torch.from_numpy(z_o[fidx]).to(dev),
-                                torch.from_numpy(np.stack(masks)).to(dev))
+        sh = ctx.shard                              # this rank's block (all of the batch in one process)
+        fidx = sh([fi for fi, _ in items])
+        img_t = torch.from_numpy(sh(np.stack(imgs)).astype(np.float32)).to(dev)
+        out = net(img_t, torch.from_numpy(sh(np.stack(Ks))).float().to(dev),
+                  torch.from_numpy(sh(np.stack(cThs))).float().to(dev))
+        targets = (out, torch.from_numpy(z_h[fidx]).to(dev), torch.from_numpy(z_o[fidx]).to(dev),
+                   torch.from_numpy(sh(np.stack(masks))).to(dev))
+        loss, logs = ddp_loss(ctx, model, *targets) if ctx.distributed else model.loss(*targets)
         opt.zero_grad(set_to_none=True)
         loss.backward()
         opt.step()
         step += 1
         prog.update(step, logs)
         if step % ckpt_every == 0 or step == steps:
-            save(step)
+            ctx.on_main(save, step, ctx.checkpoint_info(model))
     return {"run": str(run), "step": step, "checkpoint": str(run / common.MODEL)}
+
+
+def ddp_loss(ctx, model, out: dict, z_hand, z_object, mask):
+    """``SVHO.loss`` for one rank's block of a data-parallel batch: a class-weighted cross-entropy is
+    Σ w·CE / Σ w, so each rank's is rescaled by its share of the whole batch's weight sum
+    (:meth:`hoi_core.train.ddp.Context.share`) — DDP's average over ranks is then the whole batch's
+    loss and gradient. The mask CE and the accuracies are plain means over equal blocks. The logged
+    values, averaged over ranks, are those of the whole batch."""
+    import torch
+    import torch.nn.functional as F
+
+    cfg = model.cfg
+    w_h = model.class_weights(cfg.K_hand).to(z_hand.device)
+    w_o = model.class_weights(cfg.K_object).to(z_hand.device)
+    l_h = F.cross_entropy(out["hand"], z_hand, weight=w_h) * ctx.share(w_h[z_hand].sum())
+    l_o = F.cross_entropy(out["object"], z_object, weight=w_o) * ctx.share(w_o[z_object].sum())
+    total = l_h + l_o
+    logs = {"ce_hand": float(l_h.detach()), "ce_object": float(l_o.detach())}
+    if mask is not None and cfg.mask_weight > 0:
+        l_m = F.cross_entropy(out["mask_logits"], mask)
+        total = total + cfg.mask_weight * l_m
+        logs["ce_mask"] = float(l_m.detach())
+    with torch.no_grad():
+        logs["acc_hand"] = float((out["hand"].argmax(1) == z_hand).float().mean())
+        logs["acc_object"] = float((out["object"].argmax(1) == z_object).float().mean())
+    return total, logs
