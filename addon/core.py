@@ -25,6 +25,11 @@ def result():
     return _load("result")
 
 
+def progress():
+    """``hoi_core.progress``: the machine-readable progress lines of the toolkit's commands."""
+    return _load("progress")
+
+
 def spec():
     """``hoi_core.scene.spec``: the SceneSpec (used for dataset job settings)."""
     return _load("scene.spec")

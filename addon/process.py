@@ -1,8 +1,9 @@
 """Background processes for long jobs (render a dataset, reconstruct), with progress and cancel.
 
 :class:`BackgroundJob` runs a command in a child process (its own process group, so cancel stops
-its children too), reads its output on a thread, and keeps the latest progress fraction parsed from
-lines such as ``3/8 frames`` or tqdm's ``38%|...| 3/8 [...]``. The bpy side (a modal operator with
+its children too) with ``HOI_PROGRESS=json`` set, reads its output on a thread, and keeps the latest
+progress from the toolkit's machine-readable lines (``hoi-progress {"stage": "render", "done": 3,
+"total": 8}``, hoi_core/progress.py); free text is never parsed for progress. The bpy side (a modal operator with
 a timer, operators/jobs.py) polls it on the main thread; nothing here touches bpy, so the class is
 safe off the main thread.
 
@@ -22,23 +23,22 @@ import sys
 import threading
 import time
 
-_FRACTION = re.compile(r"(\d+)\s*/\s*(\d+)")
-_PERCENT = re.compile(r"(\d+(?:\.\d+)?)\s*%")
+def _progress_module():
+    from . import core
+
+    return core.progress()
+
+
+def progress_record(line: str) -> dict | None:
+    """The record of a machine-readable progress line (``hoi-progress {...}``, hoi_core/progress.py),
+    else None. Free text is never read as progress (a Blender log's ``Sample 3/16`` is not the job's)."""
+    return _progress_module().parse(line)
 
 
 def parse_progress(line: str) -> float | None:
-    """Progress fraction from a line of output (the last ``a/b`` wins, else a percentage)."""
-    m = None
-    for m in _FRACTION.finditer(line):
-        pass
-    if m is not None:
-        done, total = int(m.group(1)), int(m.group(2))
-        if total > 0 and done <= total:
-            return done / total
-    p = _PERCENT.search(line)
-    if p is not None:
-        return min(max(float(p.group(1)) / 100.0, 0.0), 1.0)
-    return None
+    """The job's progress fraction from a progress line, else None."""
+    rec = progress_record(line)
+    return None if rec is None else rec.get("fraction")
 
 
 class BackgroundJob:
@@ -49,6 +49,8 @@ class BackgroundJob:
         self.argv = [str(a) for a in argv]
         full_env = dict(os.environ if env is None else env)
         full_env["PYTHONUNBUFFERED"] = "1"
+        prog = _progress_module()
+        full_env[prog.ENV] = prog.JSON   # the toolkit's machine-readable progress lines
         if pythonpath:
             old = full_env.get("PYTHONPATH")
             full_env["PYTHONPATH"] = pythonpath + (os.pathsep + old if old else "")
@@ -62,6 +64,7 @@ class BackgroundJob:
                                      stdout=subprocess.PIPE, stderr=subprocess.STDOUT, **kw)
         self.lines: collections.deque[str] = collections.deque(maxlen=tail)
         self.progress: float | None = None
+        self.status: str = ""          # "<stage> <done>/<total>" of the last progress line
         self.cancelled = False
         self._queue: queue.Queue[str] = queue.Queue()
         self._reader = threading.Thread(target=self._read, daemon=True)
@@ -85,7 +88,8 @@ class BackgroundJob:
         stream.close()
 
     def poll(self) -> list[str]:
-        """New output lines since the last call (updates ``progress`` and ``lines``)."""
+        """New output lines since the last call, progress lines included (they update ``progress`` and
+        ``status``; the other lines go to ``lines``)."""
         new = []
         while True:
             try:
@@ -93,10 +97,17 @@ class BackgroundJob:
             except queue.Empty:
                 break
             new.append(line)
-            self.lines.append(line)
-            p = parse_progress(line)
-            if p is not None:
-                self.progress = p
+            rec = progress_record(line)
+            if rec is None:
+                self.lines.append(line)
+                continue
+            before = _progress_module().split(line)[0]
+            if before.strip():      # another program's unfinished line glued to the record
+                self.lines.append(before.rstrip())
+            if rec.get("fraction") is not None:
+                self.progress = rec["fraction"]
+            extra = f", {rec['failed']} failed" if rec.get("failed") else ""
+            self.status = f"{rec.get('stage', '')} {rec['done']}/{rec['total']}{extra}"
         return new
 
     @property

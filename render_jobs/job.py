@@ -21,6 +21,7 @@ import sys
 import time
 import traceback
 
+from hoi_core import progress as progress_lines
 from hoi_core.data import format as fmt
 from hoi_core.scene import spec as spec_mod
 from render_jobs import build, compat, passes, writer
@@ -111,12 +112,17 @@ def ensure_textures(spec: dict, tex_dir: str) -> None:
 
 
 class Progress:
-    """tqdm when importable (frames/s and ETA), else a plain line per frame on stderr."""
+    """tqdm when importable (frames/s and ETA), else a plain line per frame on stderr; with
+    ``HOI_PROGRESS=json`` one machine-readable line per frame instead (``hoi_core/progress.py``)."""
 
     def __init__(self, total: int, initial_done: int, enabled: bool, desc: str):
         self.total, self.n, self.enabled = total, 0, enabled
         self.t0 = time.perf_counter()
         self.bar = None
+        self.lines = progress_lines.enabled()
+        if self.lines:
+            self.enabled = enabled = False
+            progress_lines.emit("render", 0, total, failed=0, already=initial_done)
         if enabled:
             try:
                 from tqdm import tqdm
@@ -129,6 +135,8 @@ class Progress:
 
     def update(self, failed: int) -> None:
         self.n += 1
+        if self.lines:
+            progress_lines.emit("render", self.n, self.total, failed=failed)
         if not self.enabled:
             return
         if self.bar is not None:

@@ -26,7 +26,8 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 PACKAGE = "hoi_toolkit"
-SEEDS = ("hoi_core.result", "hoi_core.hand.numpy_hand", "hoi_core.hand.poses", "hoi_core.scene.spec")
+SEEDS = ("hoi_core.result", "hoi_core.hand.numpy_hand", "hoi_core.hand.poses", "hoi_core.scene.spec",
+         "hoi_core.progress")
 VENDORED_PACKAGES = ("hoi_core", "render_jobs")
 # modules a stock Blender provides besides the standard library
 ALLOWED_EXTERNAL = {"numpy", "bpy", "mathutils", "bpy_extras", "gpu", "gpu_extras", "bmesh", "idprop",

@@ -110,7 +110,7 @@ class JobRun:
         if job.progress is not None:
             st.progress = job.progress
         last = job.lines[-1] if job.lines else "running"
-        st.message = last[-120:]
+        st.message = (job.status or last)[-120:]
         pct = f"{100 * job.progress:.0f}%" if job.progress is not None else "..."
         _status(context, f"{self.label}: {pct}  {st.message}   (Esc to cancel)")
         if job.progress is not None:

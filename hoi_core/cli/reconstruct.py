@@ -55,13 +55,17 @@ def cmd_reconstruct(args) -> int:
     from hoi_core.errors import InputError
     from hoi_core.result import write_result
 
+    from hoi_core import progress as progress_lines
+
     method = args.method or ("svho" if args.wrist == "gt" else "image-only")
+    steps = 3 if args.texture else 2   # reconstruct, (texture,) write
     out = args.out or f"result-{Path(args.frame).resolve().name}"
     if args.texture:   # before minutes of reconstruction
         from hoi_core.texture.atlas import check_size
         check_size(args.texture_size, "--texture-size")
     if method != "ihoi" and (args.carve or args.no_refine):
         raise InputError("--carve and --no-refine apply to --method ihoi only")
+    progress_lines.emit("reconstruct", 0, steps, method=method)
     if method == "ihoi":
         from hoi_core.infer.ihoi import reconstruct_ihoi
         if args.object_mode or args.per_view or args.decode != "near" or args.fusion != "mean":
@@ -86,10 +90,13 @@ def cmd_reconstruct(args) -> int:
         result, details = reconstruct_image_only(args.frame, views=args.views, object_mode=args.object_mode or DEFAULT_OBJECT_MODE,
                                            wrist=args.wrist, side=args.side, segmenter=args.segmenter,
                                            keypoints=args.keypoints, resolver=args.resolver, svho=args.checkpoint)
+    progress_lines.emit("reconstruct", 1, steps, method=method, step="reconstructed")
     if args.texture:
         from hoi_core.texture.bake import texture_result
         result, tstats, _ = texture_result(result, size=args.texture_size, masks=_masks(details, result))
+        progress_lines.emit("reconstruct", 2, steps, method=method, step="textured")
     out = write_result(result, out, overwrite=args.overwrite)
+    progress_lines.emit("reconstruct", steps, steps, method=method, step="written")
     parts = []
     for p in ("hand", "object"):
         m = getattr(result, p)

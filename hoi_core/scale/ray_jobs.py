@@ -258,8 +258,7 @@ def run(job_path, out_dir, address: str = LOCAL, shard=None, stages=("plan", "re
         if not frame_is_planned(out_dir, fid):
             todo.append(i)
         elif rendering and not is_rendered(out_dir, fid, indexed):
-            rep.plan_skipped.append(fid)
-            todo.append(i)
+            todo.append(i)   # planned already: its task says so (counted once, from the result)
         else:
             rep.plan_skipped.append(fid)
             if rendering:
@@ -327,6 +326,25 @@ def run(job_path, out_dir, address: str = LOCAL, shard=None, stages=("plan", "re
     return rep
 
 
+class _LineBar:
+    """``HOI_PROGRESS=json``: the progress bar's updates as machine-readable lines."""
+
+    def __init__(self, total: int):
+        self.total, self.n, self.post = total, 0, {}
+
+    def set_postfix(self, **kw):
+        self.post = kw
+
+    def update(self, n: int):
+        from hoi_core import progress as progress_lines
+
+        self.n += n
+        progress_lines.emit("ray", self.n, self.total, **self.post)
+
+    def close(self):
+        pass
+
+
 def _check_feasible(ray, cpus: float, gpus: float) -> None:
     """A task no node can hold would wait for ever: say so instead."""
     nodes = [n.get("Resources", {}) for n in ray.nodes() if n.get("Alive")]
@@ -338,6 +356,11 @@ def _check_feasible(ray, cpus: float, gpus: float) -> None:
 
 
 def _bar(enabled: bool, total: int, initial: int, rendering: bool):
+    from hoi_core import progress as progress_lines
+
+    if progress_lines.enabled():
+        progress_lines.emit("ray", 0, total, already=initial)
+        return _LineBar(total)
     if not enabled:
         return None
     if initial:

@@ -307,13 +307,17 @@ def plan_job(job_path, out_dir, shard=None, progress: bool = False, limit: int |
     report.skipped = [job.frame_id(i) for i in report.skipped]
     if limit is not None:
         todo = todo[:limit]
+    from hoi_core import progress as progress_lines
+
     bar = None
-    if progress and todo:
+    if progress_lines.enabled():
+        progress_lines.emit("plan", 0, len(todo), failed=0, already=len(report.skipped))
+    elif progress and todo:
         from tqdm import tqdm
 
         bar = tqdm(total=len(todo), unit="frame", desc="plan", dynamic_ncols=True)
     try:
-        for i in todo:
+        for k, i in enumerate(todo, 1):
             fid = job.frame_id(i)
             try:
                 spec = plan_frame(job, i, out_dir, library)
@@ -331,6 +335,7 @@ def plan_job(job_path, out_dir, shard=None, progress: bool = False, limit: int |
             if bar is not None:
                 bar.update(1)
                 bar.set_postfix(failed=len(report.failed))
+            progress_lines.emit("plan", k, len(todo), failed=len(report.failed))
     finally:
         if bar is not None:
             bar.close()

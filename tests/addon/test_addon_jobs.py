@@ -9,25 +9,52 @@ import time
 
 import pytest
 
+REPO = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+
 
 def test_progress_parsing(addon):
+    """Only the toolkit's machine-readable lines are progress (issue 17: it was scraped from free text,
+    so a Blender log line 'Sample 3/16' moved the bar)."""
     pp = addon.process.parse_progress
-    assert pp("render 0/1: 3/8 frames, 2.00 frames/s, ETA 3 s, 0 failed") == pytest.approx(3 / 8)
-    assert pp("render 0/1:  38%|###8      | 3/8 [00:01<00:02,  2.1frame/s]") == pytest.approx(3 / 8)
-    assert pp("decoding 45%") == pytest.approx(0.45)
-    assert pp("loading checkpoint") is None
+    assert pp('hoi-progress {"done": 3, "failed": 0, "stage": "render", "total": 8}') == pytest.approx(3 / 8)
+    assert pp('hoi-progress {"done": 0, "stage": "plan", "total": 0}') is None
+    for text in ("render 0/1: 3/8 frames, 2.00 frames/s, ETA 3 s, 0 failed",
+                 "Fra:1 Mem:20.1M | Sample 3/16", "decoding 45%", "hoi-progress {broken", "loading checkpoint"):
+        assert pp(text) is None, text
 
 
 def test_background_job_progress_and_output(addon):
-    code = ("import sys, time\n"
+    code = ("import os, sys, time\n"
+            "from hoi_core import progress\n"
+            "assert os.environ['HOI_PROGRESS'] == 'json'\n"
+            "sys.stderr.write('\\rFra:1 | Sample 9/10')\n"
             "for i in range(1, 5):\n"
-            "    sys.stderr.write(f'\\rwork: {i}/4 frames'); sys.stderr.flush(); time.sleep(0.05)\n"
+            "    progress.emit('work', i, 4, failed=1); time.sleep(0.05)\n"
             "print('\\nall done')\n")
-    job = addon.process.BackgroundJob([sys.executable, "-c", code])
+    job = addon.process.BackgroundJob([sys.executable, "-c", code], pythonpath=REPO)
     assert job.wait(30) == 0
-    assert job.progress == pytest.approx(1.0)
+    assert job.progress == pytest.approx(1.0) and job.status == "work 4/4, 1 failed"
     assert list(job.lines)[-1] == "all done"
-    assert "work: 1/4 frames" in job.lines  # carriage-return updates are split into lines
+    assert "Fra:1 | Sample 9/10" in job.lines  # carriage-return updates are split into lines
+    assert not any(line.startswith("hoi-progress") for line in job.lines)
+
+
+def test_toolkit_commands_write_progress_lines(tmp_path):
+    """``hoi plan`` with HOI_PROGRESS=json: one line per frame, no tqdm bar."""
+    import subprocess
+
+    from hoi_core import progress
+
+    job = tmp_path / "job.toml"
+    job.write_text("[job]\nname = 'p'\nframes = 2\nseed = 1\n[render]\nwidth = 32\nheight = 32\n"
+                   "[scene]\nviews = 1\nclutter = [0, 0]\n[objects]\ncategories = ['can']\n[grasp]\nfast = true\n"
+                   "attempts = 1\n")
+    r = subprocess.run([sys.executable, "-m", "hoi_core", "plan", str(job), "--out", str(tmp_path / "o")],
+                       cwd=REPO, capture_output=True, text=True, timeout=300, env={**os.environ, "HOI_PROGRESS": "json"})
+    assert r.returncode == 0, r.stderr[-2000:]
+    recs = [progress.parse(line) for line in r.stderr.splitlines() if progress.parse(line)]
+    assert [(x["stage"], x["done"], x["total"]) for x in recs] == [("plan", 0, 2), ("plan", 1, 2), ("plan", 2, 2)]
+    assert "frame/s" not in r.stderr and "it/s" not in r.stderr
 
 
 def test_background_job_cancel_kills_children(addon, tmp_path):

@@ -105,9 +105,14 @@ def _ray_render(ref, out, *extra, **kw):
 
 
 def test_ray_render_is_byte_identical_to_a_local_run(ref, tmp_path):
-    r = subprocess.run(_ray_render(ref, tmp_path / "d"), cwd=REPO, capture_output=True, text=True, timeout=300)
+    from hoi_core import progress
+
+    r = subprocess.run(_ray_render(ref, tmp_path / "d"), cwd=REPO, capture_output=True, text=True, timeout=300,
+                       env={**os.environ, "HOI_PROGRESS": "json"})
     assert r.returncode == 0, r.stderr[-3000:]
     assert "planned 3 (already 0), rendered 3" in r.stderr
+    recs = [x for x in map(progress.parse, r.stderr.splitlines()) if x and x["stage"] == "ray"]
+    assert [x["done"] for x in recs] == [0, 1, 2, 3] and recs[-1]["rendered"] == 3 and recs[-1]["total"] == 3
     _same(ref / "local", tmp_path / "d")
     ids = _index_ids(tmp_path / "d")
     assert sorted(ids) == IDS and len(ids) == 3
@@ -173,6 +178,10 @@ def test_killed_driver_then_rerun_completes_without_duplicates(ref, tmp_path):
         assert os.path.isdir(out / "frames" / fid)
     r = subprocess.run(_ray_render(ref, out), cwd=REPO, capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stderr[-3000:]
+    import re
+    m = re.search(r"planned (\d+) \(already (\d+)\), rendered (\d+) \(already (\d+)", r.stderr)
+    assert m and int(m[1]) + int(m[2]) == 3 and int(m[3]) + int(m[4]) == 3, r.stderr[-2000:]
+    assert int(m[4]) >= len(done)
     ids = _index_ids(out)
     assert sorted(ids) == IDS and len(ids) == 3
     assert not [d for d in os.listdir(out / "frames") if d.startswith(".")]
