@@ -35,6 +35,12 @@ def progress_record(line: str) -> dict | None:
     return _progress_module().parse(line)
 
 
+def status_text(rec: dict) -> str:
+    """``"<stage> <done>/<total>[, N failed]"`` of a progress record."""
+    extra = f", {rec['failed']} failed" if rec.get("failed") else ""
+    return f"{rec.get('stage', '')} {rec['done']}/{rec['total']}{extra}"
+
+
 def parse_progress(line: str) -> float | None:
     """The job's progress fraction from a progress line, else None."""
     rec = progress_record(line)
@@ -106,8 +112,7 @@ class BackgroundJob:
                 self.lines.append(before.rstrip())
             if rec.get("fraction") is not None:
                 self.progress = rec["fraction"]
-            extra = f", {rec['failed']} failed" if rec.get("failed") else ""
-            self.status = f"{rec.get('stage', '')} {rec['done']}/{rec['total']}{extra}"
+            self.status = status_text(rec)
         return new
 
     @property

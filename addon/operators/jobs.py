@@ -1,8 +1,9 @@
 """Render a dataset and reconstruct a frame in a background process, with progress and cancel.
 
 Invoked from the UI, these are modal operators: a timer polls the child process on the main
-thread, shows progress in the status bar and the panel, and Esc (or the panel's Cancel button)
-stops it. Called from a script or in background mode (``execute``), they run to completion.
+thread, shows progress in the status bar and the panel, and Esc pressed twice (or the panel's Cancel
+button) stops it; loading a file stops it too (``load_pre``). Called from a script or in background
+mode (``execute``), they run to completion, printing the job's output and progress as they come.
 When a job succeeds its output is imported (the first rendered frame's ground truth, or the
 reconstruction result).
 """
@@ -73,11 +74,16 @@ class JobRun:
         self.result: set | None = None
         self._report_fn = report
         self._timer = None
+        self._esc_at: float | None = None
+        self._printed_status = ""
 
     def report(self, kind: set, msg: str) -> None:
         self.reports.append((next(iter(kind)), msg))
         if self._report_fn is not None:
-            self._report_fn(kind, msg)
+            try:
+                self._report_fn(kind, msg)
+            except ReferenceError:   # the operator is gone (a file was loaded): keep the report here
+                self._report_fn = None
 
     # -- life cycle ------------------------------------------------------------------------------
     def begin(self, context) -> None:
@@ -99,7 +105,9 @@ class JobRun:
         except (AttributeError, RuntimeError):
             pass
 
-    def step(self, context) -> None:
+    def step(self, context) -> list[str]:
+        """Poll the child once: update the panel, the status bar and the progress cursor. Returns the
+        new output lines (progress lines included)."""
         job = self.job
         new_lines = job.poll()
         st = context.window_manager.hoi_job
@@ -119,13 +127,34 @@ class JobRun:
             except (AttributeError, RuntimeError):
                 pass
         _redraw(context)
+        return new_lines
 
-    def handle(self, context, event_type: str) -> set | None:
-        """The modal callback: returns the operator's result when the job has ended, else None."""
+    #: a second Esc press within this many seconds confirms the cancel
+    ESC_CONFIRM_S = 3.0
+
+    def handle(self, context, event_type: str, event_value: str = "PRESS") -> set | None:
+        """The modal callback: returns the operator's result when the job has ended, else None.
+
+        Esc cancels only when *pressed* twice within :attr:`ESC_CONFIRM_S` seconds (the first press asks
+        in the status bar): a stray Esc release, or one Esc meant for a menu, never stops a job or
+        deletes its output. The panel's Cancel button cancels at once."""
         st = context.window_manager.hoi_job
-        if event_type == "ESC" or st.cancel_requested:
+        if st.cancel_requested:
             self.job.cancel()
             return self.conclude(context)
+        if event_type == "ESC":
+            if event_value != "PRESS":
+                return None
+            now = time.monotonic()
+            if self._esc_at is not None and now - self._esc_at <= self.ESC_CONFIRM_S:
+                self.job.cancel()
+                return self.conclude(context)
+            self._esc_at = now
+            what = " and delete its unfinished result" if self.result_dir else ""
+            st.message = f"press Esc again to cancel {self.label}{what}"
+            _status(context, f"{self.label}: press Esc again within {self.ESC_CONFIRM_S:.0f} s to cancel{what}")
+            _redraw(context)
+            return None
         if event_type != "TIMER":
             return None
         self.step(context)
@@ -135,14 +164,33 @@ class JobRun:
         return None
 
     def run_to_end(self, context) -> set:
-        """Scripts and background mode: wait for the job (Ctrl C cancels it)."""
+        """Scripts and background mode: wait for the job (Ctrl C cancels it), printing its output and
+        progress as they come (not only at the end)."""
         try:
-            while self.job.wait(0.25) is None:
-                self.step(context)
-            self.step(context)
+            while True:
+                ended = self.job.done          # then this last poll reads every remaining line
+                self._echo(self.step(context))
+                if ended:
+                    break
+                time.sleep(0.25)
         except KeyboardInterrupt:
             self.job.cancel()
+            self.job.wait(10)
         return self.conclude(context)
+
+    def _echo(self, new_lines: list[str]) -> None:
+        for line in new_lines:
+            rec = process.progress_record(line)
+            if rec is None:
+                print(f"[{self.label}] {line}", flush=True)
+                continue
+            before = core.progress().split(line)[0]
+            if before.strip():
+                print(f"[{self.label}] {before.rstrip()}", flush=True)
+            text = process.status_text(rec)
+            if text != self._printed_status:
+                self._printed_status = text
+                print(f"[{self.label}] {text}", flush=True)
 
     def _end(self, context) -> None:
         wm = context.window_manager
@@ -235,8 +283,12 @@ class _JobOperator:
         return {"RUNNING_MODAL"}
 
     def modal(self, context, event):
-        result = self._run.handle(context, event.type)
+        result = self._run.handle(context, event.type, event.value)
         return {"PASS_THROUGH"} if result is None else result
+
+    def cancel(self, context):
+        """Blender ends the modal operator (File › New/Open, the window closes): stop the job."""
+        cancel_running(context, "Blender ended the operator")
 
     # -- scripts / background mode: run to completion --------------------------------------------
     def execute(self, context):
@@ -253,6 +305,7 @@ def _import_folder(run: JobRun, context, path: str) -> set:
         return {"CANCELLED"}
     coll, messages = done[0]
     run.imported = coll.name
+    _undo_push(f"{run.label}: import {coll.name}")
     run.report({"INFO"}, f"Imported {coll.name}: " + "; ".join(messages or ["ok"]))
     return {"FINISHED"}
 
@@ -396,12 +449,46 @@ def start_reconstruct(context) -> JobRun:
                   result_dir=out, made_parent=parent if made_parent else "")
 
 
+def cancel_running(context=None, why: str = "") -> bool:
+    """Stop the running job, if any (its process group, temporary folders, unfinished result) and end
+    its modal state. Returns whether there was one."""
+    run = _RUNNING["job"]
+    if run is None:
+        return False
+    run.job.cancel()
+    try:
+        run.conclude(context or bpy.context)
+    except (AttributeError, ReferenceError, RuntimeError):   # no window manager left (quitting)
+        run._remove_temp(failed=True)
+        _RUNNING["job"] = None
+    if why:
+        print(f"[{run.label}] cancelled: {why}", flush=True)
+    return True
+
+
+@bpy.app.handlers.persistent
+def _cancel_on_load(*_args) -> None:
+    """load_pre: a job must not outlive the file it was started from (it would import its output into
+    the next file, or stay 'running' for ever with its timer gone)."""
+    cancel_running(bpy.context, "a file is being loaded")
+
+
+def _undo_push(label: str) -> None:
+    """The import as one undo step (the job operators are not REGISTER/UNDO: see HOI_OT_render_dataset)."""
+    try:
+        bpy.ops.ed.undo_push(message=label)
+    except (RuntimeError, AttributeError):   # background mode has no undo stack
+        pass
+
+
 class HOI_OT_render_dataset(_JobOperator, bpy.types.Operator):
     """Render a synthetic hand-object dataset in a background process"""
 
     bl_idname = "hoi.render_dataset"
     bl_label = "Render Dataset"
-    bl_options = {"REGISTER", "UNDO"}
+    # not REGISTER/UNDO: Repeat Last / Adjust Last would run the whole job again, synchronously, on the
+    # UI thread; the import at the end pushes its own undo step
+    bl_options = set()
 
     def start(self, context):
         return start_render(context)
@@ -412,7 +499,7 @@ class HOI_OT_reconstruct(_JobOperator, bpy.types.Operator):
 
     bl_idname = "hoi.reconstruct"
     bl_label = "Reconstruct"
-    bl_options = {"REGISTER", "UNDO"}
+    bl_options = set()   # see HOI_OT_render_dataset
 
     def start(self, context):
         return start_reconstruct(context)
@@ -439,9 +526,13 @@ CLASSES = (HOI_OT_render_dataset, HOI_OT_reconstruct, HOI_OT_cancel_job)
 def register():
     for c in CLASSES:
         bpy.utils.register_class(c)
+    if _cancel_on_load not in bpy.app.handlers.load_pre:
+        bpy.app.handlers.load_pre.append(_cancel_on_load)
 
 
 def unregister():
+    if _cancel_on_load in bpy.app.handlers.load_pre:
+        bpy.app.handlers.load_pre.remove(_cancel_on_load)
     run = _RUNNING["job"]
     if run is not None:  # never leave a child process (or its temporary folders) behind
         run.job.cancel()

@@ -98,15 +98,20 @@ def _planned_folder(root):
     return d
 
 
-def test_render_planned_folder_and_import(registered, tmp_path):
+def test_render_planned_folder_and_import(registered, tmp_path, capsys):
     """The panel's render operator runs the *vendored* renderer in a child process, then imports
-    the first frame's ground truth."""
+    the first frame's ground truth. Run from a script (headless) it prints the job's output and
+    progress as they come (issue 17: it printed nothing until the end)."""
     import bpy
 
     planned = _planned_folder(tmp_path)
     s = bpy.context.scene.hoi.render
     s.mode, s.planned_dir, s.import_first = "PLANNED", str(planned), True
+    capsys.readouterr()
     assert bpy.ops.hoi.render_dataset() == {"FINISHED"}
+    out = capsys.readouterr().out
+    assert "[HOI render] render 0/" in out and "[HOI render] render 1/1" in out, out[-2000:]
+    assert "hoi-progress" not in out
     assert (planned / "frames" / "000000" / "views" / "01" / "rgb.png").is_file()
     coll = bpy.data.collections["HOI example"]  # the SceneSpec's id
     assert coll["hoi_source"] == "ground-truth"
@@ -285,7 +290,47 @@ def test_modal_job_cancel(registered, svho_model, tmp_path):
     st = ctx.window_manager.hoi_job
     assert not st.running and st.message == "cancelled" and jobs._RUNNING["job"] is None
     assert ("WARNING", "HOI reconstruct cancelled") in run.reports
-    # Esc works the same way
+    # Esc: a release does nothing, one press asks, a second press within ESC_CONFIRM_S cancels
     run = jobs.start_reconstruct(ctx)
     run.begin(ctx)
-    assert run.handle(ctx, "ESC") == {"CANCELLED"} and not os.path.exists(run.job.argv[4])
+    assert run.handle(ctx, "ESC", "RELEASE") is None and not run.job.cancelled
+    assert run.handle(ctx, "ESC", "PRESS") is None and not run.job.cancelled
+    assert "press Esc again to cancel HOI reconstruct and delete its unfinished result" in st.message
+    assert run.handle(ctx, "ESC", "RELEASE") is None and not run.job.cancelled
+    assert run.handle(ctx, "ESC", "PRESS") == {"CANCELLED"} and not os.path.exists(run.job.argv[4])
+    # a first press long ago does not count as the confirmation
+    run = jobs.start_reconstruct(ctx)
+    run.begin(ctx)
+    assert run.handle(ctx, "ESC") is None
+    run._esc_at -= run.ESC_CONFIRM_S + 1
+    assert run.handle(ctx, "ESC") is None and not run.job.cancelled
+    assert run.handle(ctx, "ESC") == {"CANCELLED"}
+
+
+def test_loading_a_file_cancels_the_running_job(registered, svho_model, tmp_path):
+    """File › New/Open during a job (issue 17): the load_pre handler stops the child and removes the
+    unfinished result; the panel is free again. The job operators are not REGISTER (no Repeat Last /
+    Adjust Last re-running a whole job on the UI thread)."""
+    import bpy
+
+    from test_addon_reconstruct import artist_cameras
+
+    jobs = registered.operators.jobs
+    assert jobs._cancel_on_load in bpy.app.handlers.load_pre
+    for op in (jobs.HOI_OT_reconstruct, jobs.HOI_OT_render_dataset):
+        assert "REGISTER" not in op.bl_options and "UNDO" not in op.bl_options
+    ctx = bpy.context
+    _, wrist = artist_cameras(registered, svho_model["dataset"] / "frames" / "000000", ["00", "01"])
+    s = ctx.scene.hoi.reconstruct
+    s.source, s.checkpoint, s.out_dir = "SCENE", str(svho_model["checkpoint"]), str(tmp_path / "res")
+    s.wrist = wrist
+    run = jobs.start_reconstruct(ctx)
+    run.begin(ctx)
+    run.add_timer(ctx)
+    temp_frame = run.cleanup[0]
+    for handler in list(bpy.app.handlers.load_pre):   # what Blender runs first on File › New/Open
+        handler(None, None) if handler is not jobs._cancel_on_load else handler(None)
+    assert run.job.cancelled and run.job.proc.poll() is not None
+    assert jobs._RUNNING["job"] is None and run._timer is None
+    assert not os.path.exists(temp_frame) and not (tmp_path / "res").exists()
+    assert not ctx.window_manager.hoi_job.running and jobs.HOI_OT_reconstruct.poll(ctx)
