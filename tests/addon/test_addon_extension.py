@@ -11,6 +11,11 @@ def test_zip_builds_validates_installs(build_tool, tmp_path, result_dir):
     zip_path = build_tool.build(tmp_path / "build")  # runs `blender_ext.py validate` on the zip
     names = zipfile.ZipFile(zip_path).namelist()
     assert "blender_manifest.toml" in names and "__init__.py" in names
+    # the GPL-3.0-or-later text the manifest declares (issue 17)
+    assert "LICENSE" in names
+    lic = zipfile.ZipFile(zip_path).read("LICENSE").decode()
+    assert lic.lstrip().startswith("GNU GENERAL PUBLIC LICENSE") and "Version 3, 29 June 2007" in lic
+    assert "_vendor/hoi_core/progress.py" in names
     assert "_vendor/hoi_core/result.py" in names
     assert "_vendor/hoi_core/hand/numpy_hand.py" in names
     assert any(n.startswith("_vendor/hoi_core/hand/data/") for n in names)
