@@ -64,7 +64,7 @@ class JobRun:
     """
 
     def __init__(self, label: str, job, finish=None, cleanup=(), output: str = "", result_dir: str = "",
-                 made_parent: str = "", report=None):
+                 made_parent: str = "", report=None, notes=()):
         self.label, self.job, self._finish, self.output = label, job, finish, output
         self.cleanup = list(cleanup)
         self.result_dir, self.made_parent = result_dir, made_parent
@@ -75,6 +75,7 @@ class JobRun:
         self._report_fn = report
         self._timer = None
         self._esc_at: float | None = None
+        self.notes = list(notes)          # warnings reported when the job begins
         self._printed_status = ""
 
     def report(self, kind: set, msg: str) -> None:
@@ -96,6 +97,8 @@ class JobRun:
         st.running, st.kind, st.progress, st.cancel_requested = True, self.label, 0.0, False
         st.message = "starting"
         self.report({"INFO"}, f"{self.label}: " + " ".join(self.job.argv))
+        for note in self.notes:
+            self.report({"WARNING"}, note)
 
     def add_timer(self, context, interval: float = 0.25) -> None:
         wm = context.window_manager
@@ -354,10 +357,15 @@ def _finish_reconstruct(context, run: JobRun) -> set:
     return _import_folder(run, context, run.output)
 
 
-def _results_root(context) -> str:
+def _results_root(context) -> tuple[str, str]:
+    """Where results go without a Result Folder: ``hoi-results/`` beside the saved .blend, else in the
+    system's temporary folder — with a warning saying so (the second value; empty when saved)."""
     blend = bpy.data.filepath
-    base = os.path.dirname(os.path.abspath(blend)) if blend else tempfile.gettempdir()
-    return os.path.join(base, "hoi-results")
+    if blend:
+        return os.path.join(os.path.dirname(os.path.abspath(blend)), "hoi-results"), ""
+    root = os.path.join(tempfile.gettempdir(), "hoi-results")
+    return root, (f"The .blend file is not saved: the result goes to the temporary folder {root} "
+                  "(save the file, or set a Result Folder, to keep it beside your work)")
 
 
 def method_args(s) -> list[str]:
@@ -398,7 +406,7 @@ def start_reconstruct(context) -> JobRun:
         raise UserError(f"Cannot reconstruct: {why}")
     out = _abs(s.out_dir).rstrip(os.sep)
     stamp = time.strftime("%H%M%S")
-    temp = []
+    temp, notes = [], []
     if s.source == "SCENE":
         tmp = tempfile.mkdtemp(prefix="hoi-scene-frame-")
         temp.append(tmp)
@@ -412,7 +420,10 @@ def start_reconstruct(context) -> JobRun:
             shutil.rmtree(tmp, ignore_errors=True)
             raise
         views = ",".join(str(i) for i in range(len(info["cameras"])))
-        out = out or os.path.join(_results_root(context), f"scene-{len(info['cameras'])}cams-{stamp}")
+        if not out:
+            root, note = _results_root(context)
+            out = os.path.join(root, f"scene-{len(info['cameras'])}cams-{stamp}")
+            notes.extend([note] if note else [])
     else:
         frame = _abs(s.frame_dir).rstrip(os.sep)
         if s.method == "SVHO":  # the annotated wrist frame is read from the frame's files
@@ -446,7 +457,7 @@ def start_reconstruct(context) -> JobRun:
     # a cancelled or failed job leaves no result: its folder (absent or empty before), the result
     # writer's temporary folders beside it and a results folder made for it are removed
     return JobRun("HOI reconstruct", job, _finish_reconstruct, cleanup=temp, output=out,
-                  result_dir=out, made_parent=parent if made_parent else "")
+                  result_dir=out, made_parent=parent if made_parent else "", notes=notes)
 
 
 def cancel_running(context=None, why: str = "") -> bool:

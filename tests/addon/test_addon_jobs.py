@@ -334,3 +334,27 @@ def test_loading_a_file_cancels_the_running_job(registered, svho_model, tmp_path
     assert jobs._RUNNING["job"] is None and run._timer is None
     assert not os.path.exists(temp_frame) and not (tmp_path / "res").exists()
     assert not ctx.window_manager.hoi_job.running and jobs.HOI_OT_reconstruct.poll(ctx)
+
+
+def test_unsaved_file_says_where_results_go(registered, svho_model, tmp_path, monkeypatch):
+    """An unsaved .blend with no Result Folder: the result goes to the temporary folder, and the job
+    says so when it begins (issue 17: it did silently)."""
+    import bpy
+
+    from test_addon_reconstruct import artist_cameras
+
+    jobs = registered.operators.jobs
+    ctx = bpy.context
+    assert not bpy.data.filepath
+    monkeypatch.setattr(jobs.tempfile, "gettempdir", lambda: str(tmp_path))
+    _, wrist = artist_cameras(registered, svho_model["dataset"] / "frames" / "000000", ["00", "01"])
+    s = ctx.scene.hoi.reconstruct
+    s.method, s.source, s.checkpoint, s.out_dir, s.wrist = "SVHO", "SCENE", str(svho_model["checkpoint"]), "", wrist
+    run = jobs.start_reconstruct(ctx)
+    try:
+        run.begin(ctx)
+        assert run.output.startswith(os.path.join(str(tmp_path), "hoi-results", "scene-2cams-"))
+        warn = [m for k, m in run.reports if k == "WARNING"]
+        assert len(warn) == 1 and "not saved" in warn[0] and os.path.join(str(tmp_path), "hoi-results") in warn[0]
+    finally:
+        assert jobs.cancel_running(ctx)
