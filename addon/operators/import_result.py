@@ -1,7 +1,8 @@
 """File > Import > Hand-Object Result, and drag & drop of ``result.json`` (FileHandler).
 
 Accepts a result folder, its ``result.json``, or a rendered dataset frame folder (``scene.json`` +
-``views/``), whose ground truth is imported as a result without writing anything.
+``views/``) or that frame's ``scene.json`` / ``annotations.json`` (dropped or chosen), whose ground truth
+is imported as a result without writing anything.
 """
 from __future__ import annotations
 
@@ -20,12 +21,23 @@ def is_frame_dir(path: str) -> bool:
             and os.path.isdir(os.path.join(path, "views")))
 
 
+#: files of a rendered frame folder whose drop (or choice in the file browser) imports that frame
+FRAME_FILES = ("scene.json", "annotations.json")
+
+
 def load(path: str):
-    """A validated Result from a result folder / result.json / dataset frame folder."""
+    """A validated Result from a result folder / result.json / dataset frame folder, or a frame's
+    ``scene.json`` / ``annotations.json`` (the frame they belong to)."""
     r = core.result()
     path = os.path.abspath(bpy.path.abspath(path))
     if not os.path.exists(path):
         raise r.ResultError(f"{path}: does not exist")
+    if os.path.isfile(path) and os.path.basename(path) in FRAME_FILES:
+        frame = os.path.dirname(path)
+        if not is_frame_dir(frame):
+            raise r.ResultError(f"{path}: not in a rendered frame folder (expected scene.json and views/ beside "
+                                "it; a planned scene is rendered with `hoi render` first)")
+        path = frame
     if is_frame_dir(path) and not os.path.isfile(os.path.join(path, "result.json")):
         res = r.from_frame(path)
         res.path = Path(path)

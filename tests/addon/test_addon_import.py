@@ -169,6 +169,28 @@ def test_import_frame_folder_directly(registered, tmp_path):
     assert len([o for o in coll.all_objects if o.type == "CAMERA"]) == 3
 
 
+@pytest.mark.parametrize("name", ["scene.json", "annotations.json"])
+def test_dropping_a_frame_file_imports_its_frame(registered, tmp_path, name):
+    """Issue 17: a frame's scene.json or annotations.json dropped on the viewport (the FileHandler's
+    filepath) imports that frame; the same file outside a rendered frame is a clear error."""
+    import bpy
+
+    frame, src = make_frame(tmp_path)
+    if not (frame / name).exists():   # the fixture frame has no annotations; a rendered one has both files
+        (frame / name).write_text(json.dumps({"id": "000007"}))
+    before = set(bpy.data.collections.keys())
+    assert bpy.ops.import_scene.hoi_result(filepath=str(frame / name)) == {"FINISHED"}
+    new = [bpy.data.collections[k] for k in set(bpy.data.collections.keys()) - before]
+    tops = [c for c in new if c.name.startswith("HOI 000007")]
+    assert len(tops) == 1 and tops[0]["hoi_source"] == "ground-truth"
+    assert len([o for o in tops[0].all_objects if o.type == "CAMERA"]) == 3
+    planned = tmp_path / "planned"
+    planned.mkdir()
+    (planned / name).write_text((frame / name).read_text())    # no views/ beside it
+    with pytest.raises(RuntimeError, match="not in a rendered frame folder"):
+        bpy.ops.import_scene.hoi_result(filepath=str(planned / name))
+
+
 def _corrupt_cases(out):
     def bad_json():
         (out / "result.json").write_text("{")
