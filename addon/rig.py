@@ -130,6 +130,60 @@ def pose_armature(arm_obj, global_orient=None, hand_pose=None) -> None:
         pb.scale = (1.0, 1.0, 1.0)
 
 
+def read_pose(arm_obj) -> tuple[np.ndarray, np.ndarray]:
+    """The MANO parameters a model rig is posed with: (global_orient (3,), hand_pose (45,)) axis-angles,
+    the inverse of :func:`pose_armature`."""
+    out = np.zeros((16, 3))
+    for j, jn in enumerate(JOINT_NAMES):
+        pb = arm_obj.pose.bones[jn]
+        B = np.array(pb.bone.matrix_local.to_3x3())
+        q = pb.rotation_quaternion if pb.rotation_mode == "QUATERNION" else pb.matrix_basis.to_quaternion()
+        R = B @ np.array(q.to_matrix()) @ B.T
+        axis, angle = mathutils.Matrix(R.tolist()).to_quaternion().to_axis_angle()
+        out[j] = np.array(axis) * angle
+    return out[0], out[1:].reshape(45)
+
+
+def reshape_hand(context, arm_obj, betas) -> None:
+    """Give a model rig (HOI Hand, or a result imported with hand parameters) new shape parameters,
+    keeping its pose and placement: the bones move to the new rest joints, the skinned mesh's rest
+    vertices become the new shape, and the pose is applied again. Raises RuntimeError for a rig whose
+    mesh is not the model's (another vertex count, e.g. a hand split for its texture atlas)."""
+    if arm_obj.get("hoi_rig") != "model":
+        raise RuntimeError(f"{arm_obj.name}: not a hand rig made from the model's parameters")
+    side = arm_obj.get("hoi_side", "right")
+    betas = np.asarray(betas, dtype=np.float64).reshape(10)
+    v0, _faces, _weights, kp0 = model_rest(side, betas)
+    meshes = [c for c in arm_obj.children if c.type == "MESH" and any(
+        m.type == "ARMATURE" and m.object == arm_obj for m in c.modifiers)]
+    if len(meshes) != 1:
+        raise RuntimeError(f"{arm_obj.name}: expected one hand mesh skinned to it, found {len(meshes)}")
+    me = meshes[0].data
+    if len(me.vertices) != len(v0):
+        raise RuntimeError(f"{meshes[0].name}: {len(me.vertices)} vertices, the model has {len(v0)} "
+                           "(a hand split for its texture cannot be reshaped)")
+    go, hp = read_pose(arm_obj)
+    heads = kp0[list(JOINT_TO_KEYPOINT)]
+    tails = kp0[list(TAIL_KEYPOINT)]
+    prev = _with_active(context, arm_obj, "EDIT")
+    try:
+        for i, jn in enumerate(JOINT_NAMES):
+            eb = arm_obj.data.edit_bones[jn]
+            eb.head = mathutils.Vector(heads[i])
+            tail = np.asarray(tails[i], dtype=np.float64)
+            if np.linalg.norm(tail - heads[i]) < 1e-4:
+                tail = np.asarray(heads[i]) + np.array([0.0, 0.0, 0.005])
+            eb.tail = mathutils.Vector(tail)
+            eb.roll = 0.0
+    finally:
+        bpy.ops.object.mode_set(mode="OBJECT")
+        context.view_layer.objects.active = prev
+    me.vertices.foreach_set("co", np.ascontiguousarray(v0, dtype=np.float32).ravel())
+    me.update()
+    pose_armature(arm_obj, go, hp)
+    arm_obj["hoi_betas"] = [float(b) for b in betas]
+
+
 def model_rest(side: str, betas):
     """(rest vertices (V,3), faces, weights (V,16), keypoints21 at rest) of the built-in hand."""
     nh = core.numpy_hand()

@@ -24,6 +24,7 @@ class HOI_PT_main(_HOIPanel, bpy.types.Panel):
         row = layout.row(align=True)
         row.operator("hoi.add_hand", text="Add Hand", icon="ADD")
         row.operator_menu_enum("hoi.pose_hand", "pose", text="Pose")
+        row.operator("hoi.hand_shape", text="Shape")
         if core.numpy_hand() is None:
             layout.label(text="Built-in hand model not found", icon="ERROR")
 

@@ -118,11 +118,49 @@ class HOI_OT_pose_hand(bpy.types.Operator):
         return {"FINISHED"}
 
 
+class HOI_OT_hand_shape(bpy.types.Operator):
+    """Change the active HOI hand's shape parameters (keeps its pose and placement)"""
+
+    bl_idname = "hoi.hand_shape"
+    bl_label = "Hand Shape"
+    bl_options = {"REGISTER", "UNDO"}
+
+    betas: FloatVectorProperty(name="Shape", size=10, default=(0.0,) * 10, min=-5.0, max=5.0,
+                               soft_min=-3.0, soft_max=3.0,
+                               description="Shape parameters of the built-in hand (one standard deviation each)")
+
+    @classmethod
+    def poll(cls, context):
+        return core.numpy_hand() is not None and context.mode == "OBJECT" and _hand_rig(context) is not None
+
+    def invoke(self, context, event):
+        arm = _hand_rig(context)
+        old = list(arm.get("hoi_betas", [0.0] * 10))
+        if len(old) == 10:
+            self.betas = [float(b) for b in old]
+        return context.window_manager.invoke_props_dialog(self)
+
+    def execute(self, context):
+        arm = _hand_rig(context)
+        try:
+            rig.reshape_hand(context, arm, np.asarray(self.betas, dtype=np.float64))
+        except RuntimeError as e:
+            self.report({"ERROR"}, f"Could not change the hand's shape: {e}")
+            return {"CANCELLED"}
+        context.view_layer.update()
+        return {"FINISHED"}
+
+    def draw(self, context):
+        col = self.layout.column(align=True)
+        for i, n in enumerate(beta_names()):
+            col.prop(self, "betas", index=i, text=n)
+
+
 def menu_add(self, context):
     self.layout.operator(HOI_OT_add_hand.bl_idname, text="HOI Hand", icon="VIEW_PAN")
 
 
-CLASSES = (HOI_OT_add_hand, HOI_OT_pose_hand)
+CLASSES = (HOI_OT_add_hand, HOI_OT_pose_hand, HOI_OT_hand_shape)
 
 
 def register():

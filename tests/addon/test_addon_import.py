@@ -123,6 +123,36 @@ def test_repose_through_armature(registered, result_dir):
     assert np.abs(evaluated_world_vertices(bpy, hand) - v).max() < 1e-4
 
 
+def test_hand_shape_changes_after_import_and_keeps_the_pose(registered, result_dir):
+    """Issue 17: the hand's shape could not be changed after it was added. `hoi.hand_shape` gives the
+    rig new betas: the skinned hand equals the model with the new shape, the same pose and placement."""
+    import bpy
+    from hoi_core.hand import numpy_hand, poses
+
+    out, res = result_dir
+    bpy.ops.import_scene.hoi_result(filepath=str(out))
+    coll = bpy.data.collections["HOI res"]
+    arm = next(o for o in coll.objects if o.type == "ARMATURE")
+    hand = next(o for o in coll.objects if o.type == "MESH" and o.get("hoi_part") == "hand")
+    bpy.context.view_layer.objects.active = arm
+    assert bpy.ops.hoi.pose_hand(pose="fist") == {"FINISHED"}
+    p = res.hand_params
+    betas = np.array([1.5, -1.0, 0.5, 0.0, 0.8, 0.0, 0.0, -0.5, 0.0, 0.3])
+    assert bpy.ops.hoi.hand_shape(betas=betas.tolist()) == {"FINISHED"}
+    assert np.allclose(arm["hoi_betas"], betas)
+    arrays = numpy_hand.builtin_arrays("right")
+    fist = poses.preset("fist", "right")
+    v, _ = numpy_hand.forward_numpy(arrays, np.array(p["global_orient"]), fist, betas, np.array(p["transl"]))
+    got = evaluated_world_vertices(bpy, hand)
+    assert np.abs(got - v).max() < 1e-4
+    v_old, _ = numpy_hand.forward_numpy(arrays, np.array(p["global_orient"]), fist, np.array(p["betas"]),
+                                        np.array(p["transl"]))
+    assert np.abs(got - v_old).max() > 2e-3   # the shape did change
+    # back to the original shape: the hand is as imported and posed
+    assert bpy.ops.hoi.hand_shape(betas=list(p["betas"])) == {"FINISHED"}
+    assert np.abs(evaluated_world_vertices(bpy, hand) - v_old).max() < 1e-4
+
+
 def test_joints_rig_without_parameters(registered, tmp_path):
     import bpy
 
