@@ -4,6 +4,9 @@ PY311 ?= $(shell command -v python3.11 2>/dev/null)
 VENV  := .venv
 PY    := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
+# a second Blender for the extension test: bpy 4.2 LTS (the manifest's minimum), in its own venv
+VENV42  := .venv-bpy42
+STAMP42 := $(VENV42)/.installed
 # bpy writes to ~/.config/blender and ~/.cache unless told otherwise: keep it inside the repository.
 export BLENDER_USER_RESOURCES := $(CURDIR)/.tmp/blender_user
 export XDG_CACHE_HOME := $(CURDIR)/.tmp/cache
@@ -26,11 +29,17 @@ $(STAMP): constraints.txt pyproject.toml
 	$(PY) -m pip install -q -c constraints.txt -e '.[all,dev]'
 	@touch $(STAMP)
 
+$(STAMP42): constraints-bpy42.txt
+	@test -x $(VENV42)/bin/python || "$(PY311)" -m venv $(VENV42)
+	$(VENV42)/bin/python -m pip install -q --upgrade pip
+	$(VENV42)/bin/python -m pip install -q -r constraints-bpy42.txt
+	@touch $(STAMP42)
+
 demo: $(STAMP)
 	$(VENV)/bin/hoi demo --out $(OUT)
 
-test: $(STAMP)
-	$(PY) -m pytest -n $(JOBS) --dist loadgroup tests
+test: $(STAMP) $(STAMP42)
+	HOI_BPY42_PYTHON=$(CURDIR)/$(VENV42)/bin/python $(PY) -m pytest -n $(JOBS) --dist loadgroup tests
 
 doctor: $(STAMP)
 	$(VENV)/bin/hoi doctor
@@ -42,4 +51,4 @@ bench: $(STAMP)
 	@for b in bench/*.py; do echo "== $$b"; $(PY) $$b || exit 1; done
 
 clean:
-	rm -rf $(VENV) .tmp build dist out
+	rm -rf $(VENV) $(VENV42) .tmp build dist out
