@@ -39,7 +39,7 @@ demo: $(STAMP)
 	$(VENV)/bin/hoi demo --out $(OUT)
 
 test: $(STAMP) $(STAMP42)
-	HOI_BPY42_PYTHON=$(CURDIR)/$(VENV42)/bin/python $(PY) -m pytest -n $(JOBS) --dist loadgroup tests
+	HOI_BPY42_PYTHON=$(CURDIR)/$(VENV42)/bin/python $(PY) -m pytest -n $(JOBS) tests
 
 doctor: $(STAMP)
 	$(VENV)/bin/hoi doctor

@@ -14,6 +14,8 @@ def register(sub) -> None:
                                  "there is any.")
     p.add_argument("dir", help="dataset folder (holds dataset.json and index.jsonl)")
     p.add_argument("--max-frames", type=positive_int, default=None, help="check only the first N indexed frames")
+    from hoi_core.cli import jsonout
+    jsonout.add(p)
     p.set_defaults(func=run)
 
 
@@ -28,16 +30,21 @@ def run(args) -> int:
     problems = check_dataset(args.dir, args.max_frames)
     if problems and problems[0].code == "not-a-dataset":
         raise InputError(str(problems[0]))
-    for p in problems:
-        print(p)
+    if not args.json:
+        for p in problems:
+            print(p)
     from hoi_core.data import format as fmt
 
     # the frames a reader sees (its skipped index lines are reported above, so not logged again)
-    n = "unreadable"
+    n, n_frames = "unreadable", None
     if not any(p.code == "version" and p.where == fmt.DATASET_JSON for p in problems):
         try:
-            n = f"{len(fmt.parse_index(os.path.join(args.dir, fmt.INDEX))[0])} frame(s)"
+            n_frames = len(fmt.parse_index(os.path.join(args.dir, fmt.INDEX))[0])
+            n = f"{n_frames} frame(s)"
         except InputError:
             pass
-    print(f"{args.dir}: {n}, {len(problems)} problem(s)" + ("" if problems else ": valid"))
+    from hoi_core.cli import jsonout
+    jsonout.emit(args, {"dir": args.dir, "frames": n_frames, "valid": not problems,
+                        "problems": [{"code": p.code, "where": p.where, "message": p.message} for p in problems]},
+                 f"{args.dir}: {n}, {len(problems)} problem(s)" + ("" if problems else ": valid"))
     return 1 if problems else 0

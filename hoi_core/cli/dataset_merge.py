@@ -14,12 +14,19 @@ def register(sub) -> None:
                                  "Rerunning completes an interrupted merge. See docs/scale.md.")
     p.add_argument("sources", nargs="+", metavar="SRC", help="job folders to merge")
     p.add_argument("--out", required=True, metavar="DST", help="the merged folder (new, or a copy of the same job)")
+    from hoi_core.cli import jsonout
+    jsonout.add(p)
     p.set_defaults(func=run)
 
 
 def run(args) -> int:
     from hoi_core.data.merge import merge_datasets
 
+    from hoi_core.cli import jsonout
+
     rep = merge_datasets(args.sources, args.out)
-    print(rep.summary())
+    jsonout.emit(args, {"out": rep.out_dir, "frames_added": rep.frames_added, "frames_present": rep.frames_present,
+                        "plans_added": rep.plans_added, "textures_added": rep.textures_added,
+                        "grasp_entries_added": rep.grasp_entries_added, "rendered": rep.rendered,
+                        "job_frames": rep.job_frames}, rep.summary())
     return 0

@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import sys
 
+from hoi_core.cli import jsonout
 from hoi_core.cli.args import positive_int
 
 
@@ -21,7 +22,27 @@ def register(sub) -> None:
                    help="grasp library folder (default DIR/grasps); shards and jobs may share one")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     add_ray_arguments(p, render=False)
+    jsonout.add(p)
     p.set_defaults(func=run)
+
+
+def plan_summary(rep) -> dict:
+    """``--json`` of a PlanReport."""
+    return {"out": rep.out_dir, "frames": rep.n_frames, "shard": list(rep.shard) if rep.shard else None,
+            "planned": len(rep.planned), "already_planned": len(rep.skipped),
+            "failed": [{"id": f, "error": e} for f, e in rep.failed], "seconds": round(rep.seconds, 3),
+            "grasp_cache": rep.grasp_cache, "grasp_library": rep.library,
+            "skipped_sources": rep.skipped_sources}
+
+
+def ray_summary(rep) -> dict:
+    """``--json`` of a RayReport."""
+    return {"out": rep.out_dir, "frames": rep.n_frames, "shard": list(rep.shard) if rep.shard else None,
+            "ray": rep.address, "cluster_cpus": rep.cluster_cpus, "planned": len(rep.planned),
+            "already_planned": len(rep.plan_skipped), "rendered": len(rep.rendered),
+            "already_rendered": len(rep.render_skipped),
+            "failed": [{"id": f, "stage": st, "error": e} for f, st, e in rep.failed],
+            "seconds": round(rep.seconds, 3), "grasp_library": rep.library}
 
 
 def add_ray_arguments(p, render: bool) -> None:
@@ -56,7 +77,10 @@ def run_ray(args, stages) -> int:
                        gpus_per_task=getattr(args, "gpus_per_task", None),
                        blender=getattr(args, "blender", None), grasp_cache=args.grasp_cache,
                        progress=not args.no_progress, max_retries=args.max_retries, num_cpus=args.ray_cpus)
-    print(rep.summary(), file=sys.stderr)
+    if getattr(args, "json", False):
+        jsonout.emit(args, ray_summary(rep))
+    else:
+        print(rep.summary(), file=sys.stderr)
     return 1 if rep.failed else 0
 
 
@@ -75,7 +99,10 @@ def run(args) -> int:
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
     rep = plan_job(args.job, args.out, shard=args.shard, progress=not args.no_progress, limit=args.limit,
                    grasp_cache=args.grasp_cache)
-    for fid, err in rep.failed:
-        print(f"frame {fid} failed: {err}")
-    print(rep.summary())
+    if args.json:
+        jsonout.emit(args, plan_summary(rep))
+    else:
+        for fid, err in rep.failed:
+            print(f"frame {fid} failed: {err}")
+        print(rep.summary())
     return 1 if rep.failed and not rep.planned and not rep.skipped else 0

@@ -48,6 +48,8 @@ def register(sub):
                    help="UV-unwrap hand and object and bake colour textures from the views (docs/texture.md)")
     p.add_argument("--texture-size", type=int, default=1024, help="texture size in texels (default 1024)")
     p.add_argument("--overwrite", action="store_true", help="replace a non-empty --out")
+    from hoi_core.cli import jsonout
+    jsonout.add(p)
     p.set_defaults(func=cmd_reconstruct)
 
 
@@ -101,6 +103,18 @@ def cmd_reconstruct(args) -> int:
     for p in ("hand", "object"):
         m = getattr(result, p)
         parts.append(f"{p} {len(m.faces)} faces" if m is not None else f"{p} none ({result.source.get(p + '_missing')})")
+    if args.json:
+        from hoi_core.cli import jsonout
+        summary = {"out": str(out), "method": method, "views": result.source["views_used"],
+                   "timings": result.timings}
+        for p in ("hand", "object"):
+            m = getattr(result, p)
+            summary[p] = ({"vertices": len(m.vertices), "faces": len(m.faces)} if m is not None
+                          else {"missing": result.source.get(p + "_missing")})
+        if args.texture:
+            summary["textures"] = {p: {"seen_fraction": s.seen_fraction} for p, s in tstats.items()}
+        jsonout.emit(args, summary)
+        return 0
     print(f"{out}: {method}, {', '.join(parts)}; views {result.source['views_used']}; "
           f"{result.timings['total_s']:.2f} s")
     if args.texture:

@@ -6,6 +6,7 @@ planned folder by hand, and bpy never loads into this process.
 """
 from __future__ import annotations
 
+import json
 import os
 import subprocess
 import sys
@@ -27,8 +28,10 @@ def register(sub) -> None:
     p.add_argument("--blender", default=None, metavar="PATH",
                    help="render with this Blender executable (>= 4.2) instead of the bpy module")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
+    from hoi_core.cli import jsonout
     from hoi_core.cli.plan import add_ray_arguments
     add_ray_arguments(p, render=True)
+    jsonout.add(p)
     p.set_defaults(func=run)
 
 
@@ -71,9 +74,24 @@ def run(args) -> int:
     rep = plan_job(args.job, args.out, shard=shard, progress=not args.no_progress, grasp_cache=args.grasp_cache)
     for fid, err in rep.failed:
         print(f"plan: frame {fid} failed: {err}", file=sys.stderr)
-    print(rep.summary(), file=sys.stderr)
+    if not args.json:
+        print(rep.summary(), file=sys.stderr)
     cmd = render_command(args.out, shard, args.device, args.threads, args.blender, not args.no_progress)
-    rc = subprocess.call(cmd)
+    if not args.json:
+        rc = subprocess.call(cmd)
+    else:   # the renderer's own summary line (stdout) goes into the one JSON object
+        p = subprocess.run(cmd, stdout=subprocess.PIPE, text=True)
+        rc, render = p.returncode, None
+        for line in reversed(p.stdout.strip().splitlines()):
+            try:
+                render = json.loads(line)
+                break
+            except ValueError:
+                continue
     if rc == 2:
         raise InputError(f"rendering {args.out} failed (see the error above)")
+    if args.json:
+        from hoi_core.cli import jsonout
+        from hoi_core.cli.plan import plan_summary
+        jsonout.emit(args, {"plan": plan_summary(rep), "render": render})
     return 1 if (rc or rep.failed) else 0

@@ -58,6 +58,10 @@ def test_a_bad_index_line_is_skipped_and_reported_everywhere(ds, line, capsys, c
     assert main(["dataset", "check", str(ds)]) == 1
     out = capsys.readouterr().out
     assert f"bad-index: {where}:" in out and "2 frame(s), 1 problem(s)" in out
+    assert main(["dataset", "check", str(ds), "--json"]) == 1     # one JSON object for scripts
+    doc = json.loads(capsys.readouterr().out)
+    assert doc["frames"] == 2 and doc["valid"] is False and [(p["code"], p["where"]) for p in doc["problems"]] == \
+        [("bad-index", where)]
     # the documented reader, the trainers' list and the renderer's resume: skip it, warn with file:line
     caplog.set_level(logging.WARNING, logger="hoi.data")
     assert Dataset(ds).ids == ["000000", "000001"] and Dataset(ds).split("val") == ["000001"]

@@ -23,7 +23,18 @@ import ray
 from hoi_core.data.merge import MergeError, merge_datasets
 
 REPO = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
-pytestmark = pytest.mark.xdist_group("ray")   # one Ray cluster at a time on the shared cores
+
+
+@pytest.fixture(autouse=True)
+def _one_ray_cluster_at_a_time():
+    """The Ray tests of parallel pytest-xdist workers take turns (a file lock): each starts its own
+    cluster on the shared cores (pytest-xdist's xdist_group marker does not group here: measured)."""
+    import tempfile
+
+    from filelock import FileLock
+
+    with FileLock(os.path.join(tempfile.gettempdir(), "hoi-tests-ray.lock")):
+        yield
 
 JOB = """
 [job]
@@ -110,9 +121,10 @@ def test_ray_render_is_byte_identical_to_a_local_run(ref, tmp_path):
     r = subprocess.run(_ray_render(ref, tmp_path / "d"), cwd=REPO, capture_output=True, text=True, timeout=300,
                        env={**os.environ, "HOI_PROGRESS": "json"})
     assert r.returncode == 0, r.stderr[-3000:]
-    assert "planned 3 (already 0), rendered 3" in r.stderr
+    assert "planned 3 (already 0), rendered 3" in r.stderr, r.stderr[-3000:]
     recs = [x for x in map(progress.parse, r.stderr.splitlines()) if x and x["stage"] == "ray"]
-    assert [x["done"] for x in recs] == [0, 1, 2, 3] and recs[-1]["rendered"] == 3 and recs[-1]["total"] == 3
+    assert [x["done"] for x in recs] == [0, 1, 2, 3] and recs[-1]["rendered"] == 3 and recs[-1]["total"] == 3, \
+        r.stderr[-3000:]
     _same(ref / "local", tmp_path / "d")
     ids = _index_ids(tmp_path / "d")
     assert sorted(ids) == IDS and len(ids) == 3
@@ -125,8 +137,10 @@ def test_ray_render_is_byte_identical_to_a_local_run(ref, tmp_path):
 def test_ray_plan_only_then_a_local_render_gives_the_same_dataset(ref, tmp_path):
     out = tmp_path / "p"
     r = _hoi("plan", ref / "job.toml", "--out", out, "--grasp-cache", ref / "grasps", "--no-progress",
-             "--ray", "local", "--ray-cpus", "2")
+             "--ray", "local", "--ray-cpus", "2", "--json")
     assert r.returncode == 0, r.stderr[-3000:]
+    doc = json.loads(r.stdout)
+    assert doc["planned"] == 3 and doc["rendered"] == 0 and doc["failed"] == [] and doc["cluster_cpus"] == 2
     assert not os.path.exists(out / "frames")
     _same(ref / "local", out, subs=("plan",))
     r = subprocess.run([sys.executable, "-m", "render_jobs", str(out), "--no-progress", "--threads", "1"],
@@ -196,7 +210,18 @@ def test_killed_worker_task_is_retried_by_ray(ref, tmp_path):
     try:
         def rendering_worker():
             ps = _procs()
-            workers = {pid for pid, _pp, cmd in ps if cmd.startswith("ray::hoi-frame")}
+            parent = {pid: pp for pid, pp, _c in ps}
+
+            def ours(pid):   # a descendant of this test's driver (never another run's worker)
+                seen = set()
+                while pid in parent and pid not in seen:
+                    if pid == p.pid:
+                        return True
+                    seen.add(pid)
+                    pid = parent[pid]
+                return False
+
+            workers = {pid for pid, _pp, cmd in ps if cmd.startswith("ray::hoi-frame") and ours(pid)}
             kids = [(pp, pid) for pid, pp, cmd in ps if pp in workers and "render_jobs" in cmd]
             return kids[0] if kids else None
 
@@ -257,16 +282,20 @@ def shards(ref, tmp_path_factory):
     root = tmp_path_factory.mktemp("shards")
     for i in (0, 1):
         r = _hoi("render", ref / "job.toml", "--out", root / f"s{i}", "--shard", f"{i}/2", "--grasp-cache",
-                 ref / "grasps", "--no-progress", "--threads", "1")
+                 ref / "grasps", "--no-progress", "--threads", "1", "--json")
         assert r.returncode == 0, r.stderr[-3000:]
+        doc = json.loads(r.stdout)   # --json: the plan's and the renderer's summaries in one object
+        n = 2 if i == 0 else 1
+        assert doc["plan"]["planned"] == n and doc["render"] == {"rendered": n, "failed": 0, "skipped": 0, "total": n}
     return root
 
 
 def test_merge_of_per_node_copies_equals_one_run(ref, shards, tmp_path):
     out = tmp_path / "m"
-    r = _hoi("dataset", "merge", shards / "s0", shards / "s1", "--out", out)
+    r = _hoi("dataset", "merge", shards / "s0", shards / "s1", "--out", out, "--json")
     assert r.returncode == 0, r.stderr[-2000:]
-    assert "merged 3 frame(s)" in r.stdout and "3/3 frames of the job rendered" in r.stdout
+    doc = json.loads(r.stdout)
+    assert sorted(doc["frames_added"]) == IDS and doc["rendered"] == 3 and doc["job_frames"] == 3
     _same(ref / "local", out)
     assert sorted(_index_ids(out)) == IDS
     assert _hoi("dataset", "check", out).returncode == 0

@@ -104,11 +104,14 @@ def test_refinement_reduces_penetration():
     assert np.allclose(limits.clamp(hp), hp, atol=1e-6)                        # within the joint limits
 
 
-def test_reconstruct_and_eval_through_the_cli(hoi, fake_dataset, ihoi_ckpt, tmp_path):
+def test_reconstruct_and_eval_through_the_cli(hoi, fake_dataset, ihoi_ckpt, tmp_path, capsys):
     frame = sorted((fake_dataset / "frames").iterdir())[0]
     out = tmp_path / "r1"
     assert hoi("reconstruct", frame, "--method", "ihoi", "--views", "00", "--wrist", "gt",
-               "--checkpoint", ihoi_ckpt, "--out", out) == 0
+               "--checkpoint", ihoi_ckpt, "--out", out, "--json") == 0
+    summary = json.loads(capsys.readouterr().out)     # --json: one object, nothing else on stdout
+    assert summary["out"] == str(out) and summary["method"] == "ihoi" and summary["views"] == "00"
+    assert summary["object"]["faces"] > 0 and summary["hand"]["vertices"] > 0 and summary["timings"]["total_s"] > 0
     res = json.loads((out / "result.json").read_text())
     assert res["source"]["method"] == "ihoi" and res["source"]["views_used"] == "00"
     assert res["source"]["carved"] is False and res["source"]["refined"] is True
