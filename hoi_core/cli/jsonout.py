@@ -22,3 +22,16 @@ def emit(args, obj: dict, text: str | None = None, file=None) -> None:
         print(json.dumps(obj, sort_keys=True, default=str), flush=True)
     elif text is not None:
         print(text, file=file or sys.stdout, flush=True)
+
+
+def last_object(text: str) -> dict | None:
+    """The last line of ``text`` that is a JSON object (a child command's summary, e.g. the renderer's
+    ``{"rendered": …}`` after Blender's log lines), else None."""
+    for line in reversed(text.strip().splitlines()):
+        try:
+            obj = json.loads(line)
+        except ValueError:
+            continue
+        if isinstance(obj, dict):
+            return obj
+    return None

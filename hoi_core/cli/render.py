@@ -6,7 +6,6 @@ planned folder by hand, and bpy never loads into this process.
 """
 from __future__ import annotations
 
-import json
 import os
 import subprocess
 import sys
@@ -80,14 +79,9 @@ def run(args) -> int:
     if not args.json:
         rc = subprocess.call(cmd)
     else:   # the renderer's own summary line (stdout) goes into the one JSON object
+        from hoi_core.cli.jsonout import last_object
         p = subprocess.run(cmd, stdout=subprocess.PIPE, text=True)
-        rc, render = p.returncode, None
-        for line in reversed(p.stdout.strip().splitlines()):
-            try:
-                render = json.loads(line)
-                break
-            except ValueError:
-                continue
+        rc, render = p.returncode, last_object(p.stdout)
     if rc == 2:
         raise InputError(f"rendering {args.out} failed (see the error above)")
     if args.json:

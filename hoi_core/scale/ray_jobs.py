@@ -26,7 +26,6 @@ Output must be one folder every worker sees (a network file system), or each nod
 from __future__ import annotations
 
 import glob
-import json
 import os
 import shutil
 import signal
@@ -85,17 +84,12 @@ def plan_task(job, out_dir: str, i: int, grasp_cache: str | None) -> dict:
 def render_task(out_dir: str, fid: str, device: str, threads: int | None, blender: str | None) -> dict:
     """Render planned frame ``fid`` with the renderer's command in a child process. Returns the
     renderer's summary (``failed`` 1 when the frame raised: its traceback is in ``errors.jsonl``)."""
+    from hoi_core.cli.jsonout import last_object
     from hoi_core.cli.render import render_command
 
     cmd = render_command(out_dir, None, device, threads, blender, progress=False, frames=[fid])
     p = subprocess.run(cmd, capture_output=True, text=True, preexec_fn=_die_with_parent)
-    summary = None
-    for line in reversed(p.stdout.strip().splitlines()):
-        try:
-            summary = json.loads(line)
-            break
-        except ValueError:
-            continue
+    summary = last_object(p.stdout)
     if not isinstance(summary, dict) or p.returncode not in (0, 1):
         raise RuntimeError(f"renderer exited with {p.returncode} for frame {fid}: {p.stderr.strip()[-1500:]}")
     summary["id"] = fid
