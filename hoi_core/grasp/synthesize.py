@@ -406,7 +406,8 @@ def optimise(sdf: ObjectSDF, model, zones: HandZones, go, tr, hp, betas, iters: 
              side: str = "right", lr: float = 1.0, squeeze: float = 0.001, opp: float = 2.0,
              proxy: HandProxy | None = None, obj_points: np.ndarray | None = None,
              support=None, gravity=(0.0, 0.0, -1.0), tol: float = 2e-3):
-    """Adam on (global_orient, transl, hand_pose) of the B candidates; returns numpy arrays.
+    """Adam on (global_orient, transl, hand_pose) of the B candidates; returns (global_orient, transl,
+    hand_pose) as numpy arrays and the number of iterations run.
 
     support: (B,) weight of the support term per candidate (0: none): the contact normals of the
     object should face against gravity somewhere (a zone in contact whose object normal points
@@ -471,8 +472,9 @@ def optimise(sdf: ObjectSDF, model, zones: HandZones, go, tr, hp, betas, iters: 
                 break
     with torch.no_grad():
         hp_c = hand_limits.clamp(hp.detach(), side=side)
-    optimise.last_iters = it + 1 if iters else 0
-    return go.detach().numpy().astype(np.float64), tr.detach().numpy().astype(np.float64), hp_c.numpy().astype(np.float64)
+    n_done = it + 1 if iters else 0
+    return (go.detach().numpy().astype(np.float64), tr.detach().numpy().astype(np.float64),
+            hp_c.numpy().astype(np.float64), n_done)
 
 
 _SIM_PIECES: dict = {}
@@ -628,9 +630,9 @@ def _synthesize(object_mesh, n, rng, hand_model, fast, side, betas, n_candidates
         go, tr, hp, nm, nrm, fam = initial_candidates(ov, of, zones, model, B, rng, side, support_frac=frac)
         tr, hp = preclose(sdf, sub_model, sub_zones, go, tr, hp, be, nrm)
         sup_w = np.array([1.0 if f == "support" else 0.0 for f in fam])
-        go, tr, hp = optimise(sdf, sub_model, sub_zones, go, tr, hp, be, iters=iters, side=side,
+        go, tr, hp, n_done = optimise(sdf, sub_model, sub_zones, go, tr, hp, be, iters=iters, side=side,
                               proxy=proxy, obj_points=obj_pts, support=sup_w)
-        n_iters.append(getattr(optimise, "last_iters", iters))
+        n_iters.append(n_done)
         t_opt += time.perf_counter() - ta
         with torch.no_grad():
             out = model(global_orient=torch.tensor(go, dtype=torch.float32),

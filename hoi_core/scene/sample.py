@@ -507,7 +507,8 @@ def _library_grasp(obj, side: str, rng: np.random.Generator, settings: "SceneSet
     :mod:`hoi_core.grasp.library`): one of the entry's grasps passing the quality goals, drawn by
     ``rng`` (else, unless ``require_goals``, one passing :data:`RELAXED_GRASP_GATE`), perturbed
     and re-checked (:func:`hoi_core.grasp.library.perturb`). A dict of hand parameters (object
-    frame), ``quality``, ``rank`` and ``library`` (what was used); ``None`` when none is usable."""
+    frame), ``quality``, ``rank`` and ``library`` (what was used), or ``None`` when none is usable —
+    with the quality of the best rejected grasp (``{}`` when one was used): ``(grasp, rejected)``."""
     from hoi_core.grasp.library import LibrarySettings, perturb
 
     model = _hand_model(side, settings.mano)
@@ -517,8 +518,7 @@ def _library_grasp(obj, side: str, rng: np.random.Generator, settings: "SceneSet
     if not usable and not settings.grasp_require_goals:
         usable, tier = [k for k, q in enumerate(qs) if grasp_acceptable(q, False)], "relaxed"
     if not usable:
-        _grasp.last_rejected = dict(qs[0]) if qs else {}
-        return None
+        return None, (dict(qs[0]) if qs else {})
     k = usable[int(rng.integers(len(usable)))]
     if tier == "goals":
         accept = lambda q: bool(q.get("passes_goals"))  # noqa: E731
@@ -527,14 +527,16 @@ def _library_grasp(obj, side: str, rng: np.random.Generator, settings: "SceneSet
     params, q, info = perturb(entry, k, obj, model, library.hand(model), rng, settings.grasp_jitter, accept)
     return {**params, "quality": q, "rank": int(k),
             "library": {"key": entry.key[:16], "grasp": int(k), "grasps": len(entry), "usable": len(usable),
-                        "gate": tier, "jitter": float(info["jitter"]), "jitter_tries": int(info["tries"])}}
+                        "gate": tier, "jitter": float(info["jitter"]), "jitter_tries": int(info["tries"])}}, {}
 
 
 def _grasp(obj, side: str, rng: np.random.Generator, settings: "SceneSettings", library=None):
     """The best usable grasp of ``obj`` (hand parameters in the object frame): the first ranked
     grasp that passes the quality goals, else (unless ``require_goals``) the first one that passes
     :data:`RELAXED_GRASP_GATE`; ``None`` when there is none. With ``settings.grasp_library``, a
-    grasp of the object's library instead (:func:`_library_grasp`)."""
+    grasp of the object's library instead (:func:`_library_grasp`). Returns ``(grasp, rejected)``:
+    ``rejected`` is the quality of the best grasp when none was usable (for the failure message;
+    returned, not left on the function: a stale one named the previous object's figures)."""
     if settings.grasp_library:
         return _library_grasp(obj, side, rng, settings, library if library is not None else default_library())
     from hoi_core.grasp import synthesize_grasps
@@ -543,14 +545,14 @@ def _grasp(obj, side: str, rng: np.random.Generator, settings: "SceneSettings", 
                                hand_model=_hand_model(side, settings.mano), side=side, fast=settings.grasp_fast)
     for g in grasps:
         if _grasp_quality(g).get("passes_goals"):
-            return g
+            return g, {}
+    best = _grasp_quality(grasps[0]) if grasps else {}
     if settings.grasp_require_goals:
-        return None
+        return None, best
     for g in grasps:
         if grasp_acceptable(_grasp_quality(g), False):
-            return g
-    _grasp.last_rejected = _grasp_quality(grasps[0]) if grasps else {}
-    return None
+            return g, {}
+    return None, best
 
 
 def _grasp_params(g) -> dict:
@@ -654,11 +656,10 @@ def compose_scene(seed: int, settings: SceneSettings | None = None, out_dir: str
                     break
         if cand is None:
             raise SceneError("no usable object source: " + "; ".join(f"{d['source']}: {d['error']}" for d in skipped))
-        g = _grasp(cand, side, r_grasp, st, library)
+        g, q = _grasp(cand, side, r_grasp, st, library)
         if g is not None:
             obj, grasp, pool_k = cand, g, k
             break
-        q = getattr(_grasp, "last_rejected", {}) or {}
         figs = ", ".join(f"{k}={q[k]:.3g}" for k in ("max_penetration_mm", "n_contact_regions", "min_distance_mm")
                          if isinstance(q.get(k), (int, float)))
         failures.append(f"{cand.id}: no usable grasp" + (f" (best: {figs})" if figs else ""))
