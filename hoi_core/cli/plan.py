@@ -42,7 +42,7 @@ def ray_summary(rep) -> dict:
             "already_planned": len(rep.plan_skipped), "rendered": len(rep.rendered),
             "already_rendered": len(rep.render_skipped),
             "failed": [{"id": f, "stage": st, "error": e} for f, st, e in rep.failed],
-            "seconds": round(rep.seconds, 3), "grasp_library": rep.library}
+            "seconds": round(rep.seconds, 3), "grasp_library": rep.library, "skipped_sources": rep.skipped_sources}
 
 
 def add_ray_arguments(p, render: bool) -> None:

@@ -26,6 +26,7 @@ Output must be one folder every worker sees (a network file system), or each nod
 from __future__ import annotations
 
 import glob
+import math
 import os
 import shutil
 import signal
@@ -66,7 +67,6 @@ def plan_task(job, out_dir: str, i: int, grasp_cache: str | None) -> dict:
         from hoi_core.grasp.library import GraspLibrary
 
         library = GraspLibrary(grasp_cache)
-    t0 = time.perf_counter()
     try:
         spec = plan_frame(job, i, out_dir, library)
     except Exception as e:  # the frame's failure, not the task's: log and count it
@@ -76,8 +76,7 @@ def plan_task(job, out_dir: str, i: int, grasp_cache: str | None) -> dict:
         atomic.append_line(os.path.join(out_dir, "plan_failures.jsonl"),
                            {"id": fid, "seed": job.frame_seed(i), "error": msg})
         return {"id": fid, "error": msg}
-    return {"id": fid, "planned": True, "seconds": round(time.perf_counter() - t0, 3),
-            "skipped_sources": (spec.get("meta") or {}).get("skipped_sources", []),
+    return {"id": fid, "planned": True, "skipped_sources": (spec.get("meta") or {}).get("skipped_sources", []),
             "library": dict(library.stats) if library is not None else {}}
 
 
@@ -105,20 +104,20 @@ def indexed_ids(out_dir: str) -> set:
     return {e["id"] for e in fmt.read_index(index)} if os.path.exists(index) else set()
 
 
-def is_rendered(out_dir: str, fid: str, indexed: set | None = None) -> bool:
-    """``frames/<id>/`` exists (renamed into place when complete) and ``index.jsonl`` lists it."""
+def is_rendered(out_dir: str, fid: str, indexed: set) -> bool:
+    """``frames/<id>/`` exists (renamed into place when complete) and ``indexed`` (the ids of
+    :func:`indexed_ids`) lists it."""
     from hoi_core.data import format as fmt
 
-    if not os.path.isdir(fmt.frame_dir(out_dir, fid)):
-        return False
-    return fid in (indexed if indexed is not None else indexed_ids(out_dir))
+    return fid in indexed and os.path.isdir(fmt.frame_dir(out_dir, fid))
 
 
 def frame_task(job, out_dir: str, i: int, grasp_cache: str | None, render: bool, device: str = "auto",
                threads: int | None = None, blender: str | None = None, job_toml: bytes | None = None) -> dict:
-    """One Ray task: plan frame ``i`` (unless planned), then render it (unless rendered) on the same
-    node, so a node's own output folder holds both (with ``job_toml``, the job file's bytes, written
-    there when missing). Returns {"id", "planned", "rendered", "error"?}."""
+    """One Ray task: plan frame ``i`` (unless planned), then render it on the same node (the renderer
+    skips a frame already complete, as on any resume), so a node's own output folder holds both (with
+    ``job_toml``, the job file's bytes, written there when missing). Returns {"id", "planned",
+    "rendered", "error"?}."""
     from hoi_core.scene.plan import write_plan_index
 
     os.makedirs(out_dir, exist_ok=True)
@@ -129,12 +128,9 @@ def frame_task(job, out_dir: str, i: int, grasp_cache: str | None, render: bool,
     res = plan_task(job, out_dir, i, grasp_cache)
     if res.get("error") or not render:
         return res
-    fid = res["id"]
-    if is_rendered(out_dir, fid):
-        return {**res, "rendered": False}
     write_plan_index(job, out_dir)  # the renderer reads the frame's entry from this node's plan.json
-    out = render_task(out_dir, fid, device, threads, blender)
-    return {**res, "rendered": bool(out.get("rendered")), "render_seconds": out.get("seconds"),
+    out = render_task(out_dir, res["id"], device, threads, blender)
+    return {**res, "rendered": bool(out.get("rendered")),
             **({"error": out.get("error") or "render failed", "stage": "render"} if out.get("failed") else {})}
 
 
@@ -153,6 +149,7 @@ class RayReport:
     seconds: float = 0.0
     cluster_cpus: float = 0.0
     library: dict = field(default_factory=dict)
+    skipped_sources: dict = field(default_factory=dict)  # source -> {"frames": n, "error": msg}
 
     def summary(self) -> str:
         sh = f" shard {self.shard[0]}/{self.shard[1]}" if self.shard else ""
@@ -165,6 +162,10 @@ class RayReport:
         lib = ""
         if self.library:
             lib = f"; grasp library: {self.library.get('synthesised', 0)} object(s) synthesised"
+        if self.skipped_sources:
+            lib += f"; unusable sources skipped: {len(self.skipped_sources)} (" + "; ".join(
+                f"{os.path.basename(s)} in {d['frames']} frame(s): {d['error']}"
+                for s, d in sorted(self.skipped_sources.items())) + ")"
         return (f"ray {self.address} ({self.cluster_cpus:g} CPUs): " + ", ".join(parts)
                 + f" of {self.n_frames} frames{sh} in {self.seconds:.1f} s{lib} -> {self.out_dir}")
 
@@ -212,8 +213,8 @@ def run(job_path, out_dir, address: str = LOCAL, shard=None, stages=("plan", "re
         max_retries: int = 3, num_cpus: int | None = None, gpus_per_task: float | None = None) -> RayReport:
     """Plan (and render) the frames of ``job_path`` (those of ``shard``) into ``out_dir`` on Ray."""
     from hoi_core.scene.job import load_job
-    from hoi_core.scene.plan import (_install_job, _keep_folder_planner, _remove_leftovers, frame_is_planned,
-                                     parse_shard, shard_frames, write_plan_index)
+    from hoi_core.scene.plan import (_install_job, _keep_folder_planner, _remove_leftovers, count_skipped_sources,
+                                     frame_is_planned, parse_shard, shard_frames, write_plan_index)
 
     t0 = time.perf_counter()
     job_path, out_dir = os.fspath(job_path), os.path.abspath(os.fspath(out_dir))
@@ -226,7 +227,6 @@ def run(job_path, out_dir, address: str = LOCAL, shard=None, stages=("plan", "re
     rendering = "render" in stages
     if gpus_per_task is None:
         gpus_per_task = 1.0 if rendering and device == "gpu" else 0.0
-    import math
     if not (math.isfinite(gpus_per_task) and 0 <= gpus_per_task <= 64):
         raise InputError(f"--gpus-per-task {gpus_per_task}: must be a number of GPUs >= 0")
     if gpus_per_task > 1 and gpus_per_task != int(gpus_per_task):
@@ -298,6 +298,7 @@ def run(job_path, out_dir, address: str = LOCAL, shard=None, stages=("plan", "re
                         rep.planned.append(fid)
                     elif "planned" in res:
                         rep.plan_skipped.append(fid)
+                    count_skipped_sources(rep.skipped_sources, res.get("skipped_sources") or [])
                     for k, v in (res.get("library") or {}).items():
                         if isinstance(v, (int, float)):
                             rep.library[k] = rep.library.get(k, 0) + v

@@ -68,9 +68,14 @@ class PlanReport:
         return out
 
     def count_skips(self, spec: dict) -> None:
-        for d in (spec.get("meta") or {}).get("skipped_sources", []):
-            e = self.skipped_sources.setdefault(d["source"], {"frames": 0, "error": d["error"]})
-            e["frames"] += 1
+        count_skipped_sources(self.skipped_sources, (spec.get("meta") or {}).get("skipped_sources", []))
+
+
+def count_skipped_sources(acc: dict, skipped) -> None:
+    """Add a frame's ``meta.skipped_sources`` to ``acc`` (source -> {"frames", "error"})."""
+    for d in skipped:
+        e = acc.setdefault(d["source"], {"frames": 0, "error": d["error"]})
+        e["frames"] += 1
 
 
 def parse_shard(text) -> tuple[int, int] | None:
