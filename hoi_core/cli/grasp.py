@@ -30,6 +30,15 @@ def register(sub) -> None:
     p.add_argument("--scale-to", type=positive_float, default=None, help="longest side of the object in metres")
     p.add_argument("--fast", action="store_true", help="fewer candidates and iterations")
     p.add_argument("--no-sim", action="store_true", help="skip the pybullet simulation displacement")
+    p.add_argument("--method", default="optimise", choices=["optimise", "ghop"],
+                   help="initial candidates: optimise (default: approach directions on the surface + hand presets) "
+                        "or ghop (score distillation with the G-HOP prior, ranked by the prior's loss; docs/ghop.md); "
+                        "the optimisation, scoring and simulation that follow are the same")
+    p.add_argument("--prior", metavar="CKPT", help="--method ghop: a `hoi train ghop` checkpoint (default: the shipped one)")
+    p.add_argument("--prior-category", metavar="CAT",
+                   help="--method ghop with --object: the category the prior is conditioned on (default: "
+                        "unconditional); with --category that category is used")
+    p.add_argument("--sds-steps", type=positive_int, default=None, help="--method ghop: SDS steps per candidate (default 100)")
     p.set_defaults(func=run)
 
 
@@ -86,14 +95,29 @@ def run(args) -> int:
     if msg:
         raise InputError(msg)
     model = HandModel.from_mano(args.mano) if args.mano else HandModel.builtin(args.side)
-    grasps = synthesize_grasps(obj, n=args.n, rng=args.seed, hand_model=model, fast=args.fast,
-                               simulate=not args.no_sim)
+    if args.method == "ghop":
+        from hoi_core.prior.grasp import synthesize_ghop
+        from hoi_core.prior.sds import SDSSettings
+
+        pc = args.prior_category if args.object is not None else obj.category
+        if args.prior_category is not None and args.object is None:
+            raise InputError("--prior-category: only with --object (with --category the prior uses that category)")
+        st = SDSSettings(**({"steps": args.sds_steps} if args.sds_steps else {}))
+        grasps, _ = synthesize_ghop(obj, pc, n=args.n, rng=args.seed, hand_model=model, checkpoint=args.prior,
+                                    fast=args.fast, simulate=not args.no_sim, settings=st)
+    else:
+        for opt in ("prior", "prior_category", "sds_steps"):
+            if getattr(args, opt) is not None:
+                raise InputError(f"--{opt.replace('_', '-')}: only with --method ghop")
+        grasps = synthesize_grasps(obj, n=args.n, rng=args.seed, hand_model=model, fast=args.fast,
+                                   simulate=not args.no_sim)
 
     def write(d):
         io.save_object(obj, os.path.join(d, "object"))
         summary = {"format": "hoi-grasps", "version": 1, "frame": "o", "seed": args.seed,
                    "object": {**obj.manifest(), "ply": "object.ply", "npz": "object.npz"},
                    "hand": {"model": model.name, "side": model.side}, "fast": bool(args.fast),
+                   "method": args.method,
                    "grasps": []}
         for g in grasps:
             gd = os.path.join(d, f"grasp_{g.rank:02d}")

@@ -32,7 +32,7 @@ COMMAND_MODULES = [
     "hoi_core.cli.dataset_check", "hoi_core.cli.dataset_export",
     "hoi_core.cli.dataset_import", "hoi_core.cli.dataset_merge",
     "hoi_core.cli.train", "hoi_core.cli.reconstruct", "hoi_core.cli.eval_models",
-    "hoi_core.cli.estimate", "hoi_core.cli.resolver",
+    "hoi_core.cli.estimate", "hoi_core.cli.resolver", "hoi_core.cli.prior",
 ]
 
 _GROUPS_ATTR = "_hoi_groups"

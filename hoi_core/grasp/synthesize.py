@@ -556,7 +556,7 @@ def synthesize_grasps(object_mesh, n: int = 5, rng=None, hand_model=None, fast: 
                       side: str = "right", betas=None, n_candidates: int | None = None,
                       iters: int | None = None, simulate: bool = True, verbose: bool = False,
                       threads: int | None = 1, max_rounds: int | None = None,
-                      support_frac: float = 0.4, sim_object=None, volume: bool = True) -> list:
+                      support_frac: float = 0.4, sim_object=None, volume: bool = True, proposals=None) -> list:
     """Synthesise ``n`` diverse, ranked grasps of a closed object mesh.
 
     object_mesh: an :class:`~hoi_core.objects.ObjectMesh`, a trimesh.Trimesh or a (vertices, faces)
@@ -573,19 +573,24 @@ def synthesize_grasps(object_mesh, n: int = 5, rng=None, hand_model=None, fast: 
     sim_object: a prebuilt :class:`~hoi_core.grasp.quality.SimObject` of the mesh (the grasp
     library builds it once and stores it); volume: compute ``intersection_volume_cm3`` of the
     returned grasps (~1 s each on a busy 2-core machine; the grasp library leaves it out).
+
+    proposals: another initialisation family, ``proposals(B, rng, round) -> (global_orient (B,3),
+    transl (B,3), hand_pose (B,45), names, families)`` in the object frame, used instead of the
+    approach-direction candidates and their pre-closing (``hoi grasp --method ghop``:
+    :func:`hoi_core.prior.grasp.ghop_proposals`); optimisation, scoring and simulation are unchanged.
     """
     old = torch.get_num_threads()
     if threads:
         torch.set_num_threads(int(threads))
     try:
         return _synthesize(object_mesh, n, rng, hand_model, fast, side, betas, n_candidates, iters,
-                           simulate, verbose, max_rounds, support_frac, sim_object, volume)
+                           simulate, verbose, max_rounds, support_frac, sim_object, volume, proposals)
     finally:
         torch.set_num_threads(old)
 
 
 def _synthesize(object_mesh, n, rng, hand_model, fast, side, betas, n_candidates, iters, simulate, verbose,
-                max_rounds, support_frac, sim_object=None, volume=True):
+                max_rounds, support_frac, sim_object=None, volume=True, proposals=None):
     from hoi_core.errors import InputError
     from hoi_core.hand import HandModel
 
@@ -627,8 +632,11 @@ def _synthesize(object_mesh, n, rng, hand_model, fast, side, betas, n_candidates
         n_rounds += 1
         ta = time.perf_counter()
         frac = support_frac if rnd == 0 else max(support_frac, 0.6)
-        go, tr, hp, nm, nrm, fam = initial_candidates(ov, of, zones, model, B, rng, side, support_frac=frac)
-        tr, hp = preclose(sdf, sub_model, sub_zones, go, tr, hp, be, nrm)
+        if proposals is not None:
+            go, tr, hp, nm, fam = proposals(B, rng, rnd)
+        else:
+            go, tr, hp, nm, nrm, fam = initial_candidates(ov, of, zones, model, B, rng, side, support_frac=frac)
+            tr, hp = preclose(sdf, sub_model, sub_zones, go, tr, hp, be, nrm)
         sup_w = np.array([1.0 if f == "support" else 0.0 for f in fam])
         go, tr, hp, n_done = optimise(sdf, sub_model, sub_zones, go, tr, hp, be, iters=iters, side=side,
                               proxy=proxy, obj_points=obj_pts, support=sup_w)

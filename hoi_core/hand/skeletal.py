@@ -87,7 +87,7 @@ class FieldFit:
 def fit_pose_to_field(field, grid=None, model=None, steps: int = 1000, lr: float = 1e-2,
                       reg: float = 1e-8, which: str = "keypoints20", betas=None,
                       fit_betas: bool = False, init=None, tol: float = 0.0,
-                      method: str = "moments", polish: int = 100) -> FieldFit:
+                      method: str = "moments", polish: int = 100, clip: float | None = None) -> FieldFit:
     """Recover hand_pose (B,45) from a skeletal field (B,J,D,D,D) by Adam (see module doc).
 
     ``betas`` fixes the shape (default zeros) unless ``fit_betas``; ``init`` (B,45) starts the
@@ -108,6 +108,8 @@ def fit_pose_to_field(field, grid=None, model=None, steps: int = 1000, lr: float
     scale = 1.0 / g.side ** 4
     if method not in ("moments", "dense"):
         raise ValueError(f"method must be 'moments' or 'dense', got {method!r}")
+    if clip is not None and method != "dense":
+        raise ValueError("a clipped field needs method='dense'")
     dt = torch.float64 if method == "moments" else model.template.dtype
     if method == "moments":
         model = model.to(torch.float64) if model.template.dtype != torch.float64 else model
@@ -127,7 +129,7 @@ def fit_pose_to_field(field, grid=None, model=None, steps: int = 1000, lr: float
             return val.sum(-1) * scale
     else:
         def data_term(J):
-            H = skeletal_field(J, g)
+            H = skeletal_field(J, g, clip=clip)
             return ((H - target) ** 2).mean(dim=(2, 3, 4)).sum(-1) * scale
 
     pose = torch.zeros(B, 45, dtype=dt) if init is None else torch.as_tensor(init, dtype=dt).clone()

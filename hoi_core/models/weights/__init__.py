@@ -2,7 +2,7 @@
 
 ``path(name)`` gives the file of a shipped model: ``svho`` (svho_cpu.safetensors), ``segmenter``,
 ``keypoints`` (the 2D networks of the image-only reconstruction), ``resolver`` (the hull resolver) and
-``ihoi`` (the iHOI object-SDF network, docs/ihoi.md).
+``ihoi`` (the iHOI object-SDF network, docs/ihoi.md) and ``ghop`` (the G-HOP interaction prior, docs/ghop.md).
 """
 from __future__ import annotations
 
@@ -13,7 +13,7 @@ from hoi_core.errors import InputError
 HERE = Path(__file__).resolve().parent
 FILES = {"svho": "svho_cpu.safetensors", "segmenter": "segmenter_cpu.safetensors",
          "keypoints": "keypoints_cpu.safetensors", "resolver": "resolver_cpu.safetensors",
-         "ihoi": "ihoi_cpu.safetensors"}
+         "ihoi": "ihoi_cpu.safetensors", "ghop": "ghop_cpu.safetensors"}
 
 
 def path(name: str) -> Path:
