@@ -464,10 +464,21 @@ class GHOP(nn.Module):
         meta, tensors = load_checkpoint(path, kind="ghop")
         model = cls(ghop_config(meta["config"]))
         try:
-            model.load_state_dict(tensors, strict=True)
+            model.load_state_dict(tensors, strict=True)        # float16 (shipped) tensors are cast to float32
         except RuntimeError as e:
             raise InputError(f"checkpoint {path}: tensors do not match its ghop config ({e})") from None
         return model.eval(), meta
+
+
+def export_half(src, dst) -> dict:
+    """Write checkpoint ``src`` with float16 tensors to ``dst`` (the shipped file: half the size; loading casts
+    back to float32). Returns the header's info. Training checkpoints stay float32 (``--resume`` is exact)."""
+    from hoi_core.models.checkpoint import load_checkpoint, save_checkpoint
+    meta, tensors = load_checkpoint(src, kind="ghop")
+    half = {k: (v.half() if v.is_floating_point() else v) for k, v in tensors.items()}
+    info = {**meta["info"], "exported_from": str(src), "dtype": "float16"}
+    save_checkpoint(dst, "ghop", meta["config"], half, info)
+    return info
 
 
 def save_ae(ae: ObjectAE, path, info: dict | None = None) -> None:
@@ -492,4 +503,4 @@ def n_parameters(module: nn.Module) -> int:
 
 
 __all__ = ["GHOPConfig", "GHOP_PRESETS", "ghop_config", "ObjectAE", "UNet3D", "Diffusion", "GHOP", "save_ae",
-           "load_ae", "HAND_CHANNELS"]
+           "load_ae", "export_half", "HAND_CHANNELS"]

@@ -91,6 +91,8 @@ class InteractionEnergy:
         T = m.cfg.timesteps
         tt = torch.full((B,), min(T - 1, max(0, int(round(frac * (T - 1))))), dtype=torch.long)
         noise = torch.randn(x0.shape, generator=generator)
+        if self.cat == m.null_category:
+            guidance = 1.0                    # unconditional already: no second pass
         with torch.no_grad():
             x_t = m.diffusion.q_sample(x0.detach(), tt, noise)
             x0_hat = m.clamp_x0(m.predict(x_t, tt, torch.full((B,), self.cat, dtype=torch.long), guidance)[0])
@@ -124,16 +126,15 @@ def object_centre(vertices: np.ndarray) -> np.ndarray:
     return 0.5 * (vertices.min(0) + vertices.max(0))
 
 
-def propose(model, vertices, faces, category: str, n: int, rng: np.random.Generator,
+def propose(model, vertices, faces, category: str | None, n: int, rng: np.random.Generator,
             settings: SDSSettings | None = None, mean_pose=None, sdf=None, betas=None, generator=None) -> dict:
     """SDS over ``n`` candidates; returns numpy arrays in the object frame and the ranking losses:
     {"hTo" (n,4,4), "hand_pose" (n,45), "rank_loss" (n,), "sds_loss" (n,) at the end, "history" [(step, mean)]}."""
     from hoi_core.grasp.sdf_grid import ObjectSDF
-    from hoi_core.hand import limits
     from hoi_core.prior.sample import category_index
 
     st = (settings or SDSSettings()).check()
-    ci = category_index(category)
+    ci = model.null_category if category is None else category_index(category)   # None: unconditional
     v = np.asarray(vertices, np.float64)
     f = np.asarray(faces, np.int64)
     sdf = sdf if sdf is not None else ObjectSDF(v, f)
@@ -155,6 +156,19 @@ def propose(model, vertices, faces, category: str, n: int, rng: np.random.Genera
     base = [g["lr"] for g in opt.param_groups]
     hist = []
     model.eval()
+    frozen = [(q, q.requires_grad) for q in model.parameters()]
+    for q, _ in frozen:                  # gradients flow to θ, r, t only (no weight gradients to compute)
+        q.requires_grad_(False)
+    try:
+        return _run(model, energy, st, opt, base, theta, r, t, be, gen, hist)
+    finally:
+        for q, req in frozen:
+            q.requires_grad_(req)
+
+
+def _run(model, energy, st, opt, base, theta, r, t, be, gen, hist) -> dict:
+    from hoi_core.hand import limits
+
     for k in range(st.steps):
         u = k / max(st.steps - 1, 1)
         for g, b in zip(opt.param_groups, base):               # cosine decay (G-HOP's grasp_syn.py)
@@ -174,7 +188,7 @@ def propose(model, vertices, faces, category: str, n: int, rng: np.random.Genera
         rank = energy.rank_loss(x0, st, gen)
         final = energy.sds_loss(x0, 0.5, st.guidance, st.w_obj, st.w_hand, gen)
     R = rodrigues(r.detach()).double().numpy()
-    hTo = np.tile(np.eye(4), (n, 1, 1))
+    hTo = np.tile(np.eye(4), (len(R), 1, 1))
     hTo[:, :3, :3] = R
     hTo[:, :3, 3] = t.detach().double().numpy()
     return {"hTo": hTo, "hand_pose": theta_c.double().numpy(), "rank_loss": rank.double().numpy(),

@@ -74,11 +74,6 @@ def object_seed(seed: int, i: int) -> int:
     return int(np.random.SeedSequence([int(seed), int(i), 0x6A0F]).generate_state(1, np.uint32)[0])
 
 
-def hand_to_object(model, hand_pose, betas, oTh) -> np.ndarray:
-    """hTo (4,4) of a grasp: the inverse of its ``oTh`` (hand frame -> object frame)."""
-    return np.linalg.inv(np.asarray(oTh, dtype=np.float64))
-
-
 def make_object(i: int, seed: int, st: GraspBankSettings, model=None) -> dict:
     """Bank object ``i``: its mesh, grasps and their TSDFs in the hand frame (arrays of one npz)."""
     from hoi_core.geometry.grid import DEFAULT_TRUNC, hand_grid
@@ -100,7 +95,7 @@ def make_object(i: int, seed: int, st: GraspBankSettings, model=None) -> dict:
     grid = hand_grid(st.res)
     tsdf, hp, be, hTo, pen, reg = [], [], [], [], [], []
     for g in grasps:
-        T = hand_to_object(model, g.hand_pose, g.betas, g.oTh)
+        T = np.linalg.inv(np.asarray(g.oTh, dtype=np.float64))      # hTo: object -> hand frame
         v_h = ov @ T[:3, :3].T + T[:3, 3]
         tsdf.append(mesh_to_tsdf(v_h, of, grid, DEFAULT_TRUNC).astype(np.float16))
         hp.append(g.hand_pose), be.append(g.betas), hTo.append(T)

@@ -299,3 +299,73 @@ def test_object_frame_conversion_matches_the_synthesiser():
         hTo[:3, 3] = [0.05, -0.02, 0.01]
         go, tr = to_object_frame(hTo, J0)
         assert np.allclose(_oTh(hm, go, be, tr), np.linalg.inv(hTo), atol=1e-5)
+
+
+def test_ranking_prefers_a_valid_grasp_over_a_penetrating_one():
+    """The shipped prior's ranking loss: a grasp of the synthesiser (what the prior was trained on) scores
+    better than the same grasp with the object pushed 2.5 cm into the palm."""
+    from hoi_core.grasp import synthesize_grasps
+    from hoi_core.grasp.sdf_grid import ObjectSDF
+    from hoi_core.objects import CATEGORIES, sample_object
+    from hoi_core.prior.sample import load_prior
+    from hoi_core.prior.sds import PALM_CENTRE_H, InteractionEnergy, SDSSettings
+
+    model, _ = load_prior()
+    wins = 0
+    for k, cat in enumerate(("bottle", "can", "box")):
+        obj = sample_object(cat, np.random.default_rng([k, 99]))
+        g = synthesize_grasps(obj, n=1, rng=k, fast=True, simulate=False, volume=False)[0]
+        hTo = np.linalg.inv(g.oTh)
+        c_h = hTo[:3, :3] @ (0.5 * (obj.vertices.min(0) + obj.vertices.max(0))) + hTo[:3, 3]
+        push = (PALM_CENTRE_H - c_h) / np.linalg.norm(PALM_CENTRE_H - c_h) * 0.025
+        energy = InteractionEnergy(model, ObjectSDF(obj.vertices, obj.faces), CATEGORIES.index(cat))
+        rot = torch.from_numpy(np.stack([_rotvec(hTo[:3, :3])] * 2)).float()
+        trans = torch.from_numpy(np.stack([hTo[:3, 3], hTo[:3, 3] + push])).float()
+        theta = torch.from_numpy(np.stack([g.hand_pose] * 2)).float()
+        x0 = energy.x0(theta, rot, trans, torch.from_numpy(np.stack([g.betas] * 2)).float())
+        loss = energy.rank_loss(x0, SDSSettings(), torch.Generator().manual_seed(0))
+        wins += int(loss[0] < loss[1])
+    assert wins == 3
+
+
+def _rotvec(R):
+    from scipy.spatial.transform import Rotation
+    return Rotation.from_matrix(R).as_rotvec()
+
+
+def test_half_precision_export(trained, tmp_path):
+    """The shipped file is the float16 copy of a training checkpoint; it loads as float32 and predicts the same."""
+    from hoi_core.models.ghop import export_half
+
+    src = trained / "prior" / "model.safetensors"
+    dst = tmp_path / "ghop_half.safetensors"
+    info = export_half(src, dst)
+    assert info["dtype"] == "float16" and dst.stat().st_size < 0.6 * src.stat().st_size
+    a, _ = GHOP.load(src)
+    b, meta = GHOP.load(dst)
+    assert meta["info"]["dtype"] == "float16" and next(b.parameters()).dtype == torch.float32
+    x = torch.randn(2, a.cfg.channels, 8, 8, 8, generator=torch.Generator().manual_seed(0))
+    t, c = torch.tensor([10, 60]), torch.tensor([1, 2])
+    with torch.no_grad():
+        pa, pb = a.predict(x, t, c)[0], b.predict(x, t, c)[0]
+    assert float((pa - pb).abs().max()) < 1e-2 * float(pa.abs().max())
+    with pytest.raises(Exception, match="ghop-ae"):
+        export_half(trained / "ae" / "model.safetensors", tmp_path / "x.safetensors")
+
+
+def test_grasp_cli_with_the_prior(trained, tmp_path):
+    """`hoi grasp --method ghop`: the prior's proposals go through the synthesiser's own scoring."""
+    ck = str(trained / "prior" / "model.safetensors")
+    out = tmp_path / "g"
+    assert hoi(["grasp", "--category", "can", "--n", "2", "--out", str(out), "--fast", "--no-sim",
+                "--method", "ghop", "--prior", ck, "--sds-steps", "3"]) == 0
+    doc = json.loads((out / "grasps.json").read_text())
+    assert doc["method"] == "ghop" and len(doc["grasps"]) == 2
+    assert all(g["init"].startswith("ghop:sds") for g in doc["grasps"])
+    assert all("max_penetration_mm" in g["quality"] for g in doc["grasps"])
+    # clear errors, nothing written
+    for bad in (["--side", "left"], ["--prior-category", "mug"]):
+        assert hoi(["grasp", "--category", "can", "--out", str(tmp_path / "bad"), "--fast", "--no-sim",
+                    "--method", "ghop", "--prior", ck, "--sds-steps", "2"] + bad) == 2
+    assert hoi(["grasp", "--category", "can", "--out", str(tmp_path / "bad"), "--prior", ck]) == 2
+    assert not (tmp_path / "bad").exists()
