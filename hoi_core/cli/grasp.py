@@ -38,7 +38,7 @@ def register(sub) -> None:
     p.add_argument("--prior-category", metavar="CAT",
                    help="--method ghop with --object: the category the prior is conditioned on (default: "
                         "unconditional); with --category that category is used")
-    p.add_argument("--sds-steps", type=positive_int, default=None, help="--method ghop: SDS steps per candidate (default 100)")
+    p.add_argument("--sds-steps", type=positive_int, default=None, help="--method ghop: SDS steps per candidate (default 50)")
     p.set_defaults(func=run)
 
 

@@ -32,7 +32,7 @@ from hoi_core.hand.model import rodrigues
 
 @dataclass
 class SDSSettings:
-    steps: int = 100
+    steps: int = 50                  # G-HOP: 500 (GPU); ~1.2 s per step for 8 candidates on one CPU core
     lr_pose: float = 2e-2            # θ (rad)
     lr_rot: float = 1e-2             # r (rad)
     lr_trans: float = 2e-3           # t (m)

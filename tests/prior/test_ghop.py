@@ -185,8 +185,9 @@ def test_denoiser_overfits_one_sample():
 def test_ddim_is_deterministic_for_a_seed():
     torch.manual_seed(0)
     model = GHOP(ghop_config("tiny")).eval()
-    for p in model.unet.out.parameters():        # a non-trivial ε (the output layer starts at zero)
-        torch.nn.init.normal_(p, std=0.05)
+    for name, p in model.unet.named_parameters():  # the output and residual layers start at zero
+        if name.startswith("out.") or ".c2." in name:
+            torch.nn.init.normal_(p, std=0.05)
     c = torch.tensor([0, 5])
     a = model.sample(c, steps=8, guidance=2.0, generator=torch.Generator().manual_seed(7))
     b = model.sample(c, steps=8, guidance=2.0, generator=torch.Generator().manual_seed(7))
