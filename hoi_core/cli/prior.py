@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import sys
 
-from hoi_core.cli.args import non_negative_float, non_negative_int, positive_float, positive_int, torch_device
+from hoi_core.cli.args import non_negative_float, non_negative_int, positive_int
 
 
 def register(sub) -> None:
@@ -87,23 +87,11 @@ def run_sample(args) -> int:
 
 
 def _train_args(p, steps: int, batch: int, lr: float, config: bool = True) -> None:
+    from hoi_core.cli.train import trainer_options
     p.add_argument("--bank", required=True, action="append", help="grasp bank folder (repeatable)")
-    p.add_argument("--out", required=True, help="run folder: model.safetensors, train_state.safetensors, log.jsonl")
-    if config:
-        p.add_argument("--config", default="cpu", help="preset: cpu (default, sized for 2 CPU cores) or tiny; "
-                                                       "`train ghop` then takes it from the autoencoder")
-    p.add_argument("--set", action="append", metavar="KEY=VALUE", help="override one config field (repeatable)")
-    p.add_argument("--steps", type=positive_int, default=steps, help=f"total optimisation steps (default {steps})")
-    p.add_argument("--batch", type=positive_int, default=batch)
-    p.add_argument("--lr", type=positive_float, default=lr)
-    p.add_argument("--seed", type=non_negative_int, default=0)
     p.add_argument("--limit", type=positive_int, help="use only the first N kept grasps")
-    p.add_argument("--resume", action="store_true", help="continue the run in --out")
-    p.add_argument("--ckpt-every", type=positive_int, default=200, help="write checkpoints every N steps")
-    p.add_argument("--log-every", type=positive_int, default=20)
-    p.add_argument("--device", type=torch_device, default="auto", help="auto (cuda if available), cpu, cuda")
-    p.add_argument("--threads", type=non_negative_int, default=0, help="torch CPU threads (0 = torch's default)")
-    p.add_argument("--quiet", action="store_true")
+    trainer_options(p, steps, batch, lr, config=config, split=False, ddp=False,
+                    config_help="preset: cpu (default, sized for 2 CPU cores) or tiny")
 
 
 def _setup(args) -> dict:

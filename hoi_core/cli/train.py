@@ -38,25 +38,36 @@ def _common(p: argparse.ArgumentParser, steps: int):
 
 def _common_no_dataset(p: argparse.ArgumentParser, steps: int, batch: int = 8, lr: float = 1e-3):
     """The options every trainer shares (run folder, preset, schedule, resume, device, threads)."""
+    trainer_options(p, steps, batch, lr)
+
+
+def trainer_options(p: argparse.ArgumentParser, steps: int, batch: int = 8, lr: float = 1e-3, *, config: bool = True,
+                    split: bool = True, ddp: bool = True,
+                    config_help: str = "preset: cpu (default, sized for 2 CPU cores), paper, tiny") -> None:
+    """The trainers' shared options (``hoi train ...``, also the G-HOP trainers of hoi_core.cli.prior, which read
+    grasp banks, not splits, and do not train data-parallel)."""
     p.add_argument("--out", required=True, help="run folder: model.safetensors, train_state.safetensors, log.jsonl")
-    p.add_argument("--config", default="cpu", help="preset: cpu (default, sized for 2 CPU cores), paper, tiny")
+    if config:
+        p.add_argument("--config", default="cpu", help=config_help)
     p.add_argument("--set", action="append", metavar="KEY=VALUE", help="override one config field (repeatable)")
     p.add_argument("--steps", type=positive_int, default=steps, help=f"total optimisation steps (default {steps})")
     p.add_argument("--batch", type=positive_int, default=batch)
     p.add_argument("--lr", type=positive_float, default=lr)
     p.add_argument("--seed", type=non_negative_int, default=0)
-    p.add_argument("--split", default="train", help="dataset split to train on ('all' for every frame)")
+    if split:
+        p.add_argument("--split", default="train", help="dataset split to train on ('all' for every frame)")
     p.add_argument("--resume", action="store_true", help="continue the run in --out")
     p.add_argument("--ckpt-every", type=positive_int, default=200, help="write checkpoints every N steps")
     p.add_argument("--log-every", type=positive_int, default=20)
     p.add_argument("--device", type=torch_device, default="auto", help="auto (cuda if available), cpu, cuda")
     p.add_argument("--threads", type=non_negative_int, default=0, help="torch CPU threads (0 = torch's default)")
     p.add_argument("--quiet", action="store_true")
-    p.add_argument("--ddp", action="store_true",
-                   help="data-parallel training, one process per worker: start the command with "
-                        "`torchrun --nproc_per_node N -m hoi_core train ...`; --batch is the global batch "
-                        "(divisible by the number of processes); Gloo on CPU, NCCL on CUDA "
-                        "(train ae, svho and ihoi)")
+    if ddp:
+        p.add_argument("--ddp", action="store_true",
+                       help="data-parallel training, one process per worker: start the command with "
+                            "`torchrun --nproc_per_node N -m hoi_core train ...`; --batch is the global batch "
+                            "(divisible by the number of processes); Gloo on CPU, NCCL on CUDA "
+                            "(train ae, svho and ihoi)")
 
 
 def check_common(args) -> None:

@@ -34,6 +34,17 @@ def _samples(banks, limit=None):
     return banks, load_samples(banks, limit=limit)
 
 
+def _start(banks, limit, out, resume: bool, device: str, seed: int):
+    """(banks, samples, run folder, device) of a G-HOP training run, torch seeded."""
+    import torch
+
+    banks, data = _samples(banks, limit)
+    run = common.prepare_run(out, resume)
+    dev = common.resolve_device(device)
+    torch.manual_seed(seed)
+    return banks, data, run, dev
+
+
 def _check_res(cfg, data, where: str):
     if data.res != cfg.res:
         raise InputError(f"{where}: the banks' grids are {data.res}³, the config wants {cfg.res}³ "
@@ -49,10 +60,7 @@ def train_ghop_ae(banks, out, preset: str = "cpu", steps: int = 1500, batch: int
     from hoi_core.models.checkpoint import load_checkpoint
     from hoi_core.models.ghop import ObjectAE, ghop_config, save_ae
 
-    banks, data = _samples(banks, limit)
-    run = common.prepare_run(out, resume)
-    dev = common.resolve_device(device)
-    torch.manual_seed(seed)
+    banks, data, run, dev = _start(banks, limit, out, resume, device, seed)
     if resume:
         meta, _ = load_checkpoint(run / common.MODEL, kind="ghop-ae")
         cfg = ghop_config(meta["config"])
@@ -147,10 +155,7 @@ def train_ghop(banks, ae_path, out, steps: int = 3000, batch: int = 8, lr: float
     from hoi_core.models.configs import to_dict
     from hoi_core.models.ghop import GHOP, ghop_config, load_ae
 
-    banks, data = _samples(banks, limit)
-    run = common.prepare_run(out, resume)
-    dev = common.resolve_device(device)
-    torch.manual_seed(seed)
+    banks, data, run, dev = _start(banks, limit, out, resume, device, seed)
     if resume:
         meta, tensors = load_checkpoint(run / common.MODEL, kind="ghop")
         cfg = ghop_config(meta["config"])

@@ -124,12 +124,10 @@ def build_grasp_bank(out, n: int, seed: int = 0, settings: GraspBankSettings | N
     from hoi_core import atomic
     from hoi_core.hand import HandModel
 
+    from hoi_core.train.sdf_bank import check_count_and_shard
+
     st = (settings or GraspBankSettings()).check()
-    if n < 1:
-        raise InputError(f"--n must be at least 1, got {n}")
-    k, m = shard
-    if not (m >= 1 and 0 <= k < m):
-        raise InputError(f"--shard {k}/{m}: need 0 <= i < n")
+    k, m = check_count_and_shard(n, shard)
     root = Path(out)
     meta = {"format": BANK_FORMAT, "version": BANK_VERSION, "seed": int(seed), "n": int(n),
             **{k_: (list(v) if isinstance(v, tuple) else v) for k_, v in asdict(st).items()}}

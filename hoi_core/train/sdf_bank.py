@@ -210,6 +210,16 @@ def write_index(root: Path) -> int:
     return len(ids)
 
 
+def check_count_and_shard(n: int, shard) -> tuple[int, int]:
+    """A bank's ``--n`` and ``--shard i/n`` (the sdf bank's and the grasp bank's): (i, n) or an InputError."""
+    if n < 1:
+        raise InputError(f"--n must be at least 1, got {n}")
+    k, m = shard
+    if not (m >= 1 and 0 <= k < m):
+        raise InputError(f"--shard {k}/{m}: need 0 <= i < n")
+    return k, m
+
+
 def build_bank(out, n: int, seed: int = 0, settings: BankSettings | None = None, shard=(0, 1),
                progress: bool = True) -> dict:
     """Write (or resume) a bank of ``n`` samples; returns {"n", "written", "skipped", "failed"}."""
@@ -219,11 +229,7 @@ def build_bank(out, n: int, seed: int = 0, settings: BankSettings | None = None,
     from hoi_core.hand.numpy_hand import builtin_arrays
 
     st = (settings or BankSettings()).check()
-    if n < 1:
-        raise InputError(f"--n must be at least 1, got {n}")
-    k, m = shard
-    if not (m >= 1 and 0 <= k < m):
-        raise InputError(f"--shard {k}/{m}: need 0 <= i < n")
+    k, m = check_count_and_shard(n, shard)
     root = Path(out)
     root.mkdir(parents=True, exist_ok=True)
     (root / "frames").mkdir(exist_ok=True)
