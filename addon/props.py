@@ -26,7 +26,8 @@ class HOI_PG_render(bpy.types.PropertyGroup):
     name: StringProperty(name="Name", default="blender")
     frames: IntProperty(name="Frames", default=4, min=1, soft_max=10000)
     seed: IntProperty(name="Seed", default=0, min=0)
-    views: IntProperty(name="Views", default=4, min=1, max=64)
+    views: IntProperty(name="Cameras", default=4, min=1, max=64,
+                       description="Cameras per frame (the job file's [scene] views)")
     rig: EnumProperty(name="Camera rig", items=RIGS, default="dexycb")
     width: IntProperty(name="Width", default=256, min=16, max=8192, subtype="PIXEL")
     height: IntProperty(name="Height", default=256, min=16, max=8192, subtype="PIXEL")
@@ -89,7 +90,8 @@ class HOI_PG_reconstruct(bpy.types.PropertyGroup):
                                           "iHOI also any folder of photos with cameras "
                                           "(views/NN/rgb.png + camera.json)")
     views: StringProperty(name="Views", default="0,1,2,3",
-                          description="Comma-separated view indices to use")
+                          description="The views to use: comma-separated indices or view names "
+                                      "(0,2,5 or 00,02,05), or all")
     out_dir: StringProperty(name="Result folder", subtype="DIR_PATH",
                             description="Where to write the result (empty: a folder beside the frame)")
     texture: BoolProperty(name="Bake Textures", default=False,

@@ -18,7 +18,7 @@ counted and left out of the means (as ``summarize`` does). The floor row meshes 
 on the same grid. Timings are per frame, one core.
 
     .venv/bin/python bench/hull_probe.py data/estimate_test_categories_clutter data/estimate_test_categories_clean \
-        [--views 2,4,8] [--repeats 3] [--res 96] [--resolver runs/resolver_cpu/model.safetensors] [--json out.json]
+        [--view-counts 2,4,8] [--repeats 3] [--res 96] [--resolver runs/resolver_cpu/model.safetensors] [--json out.json]
 """
 from __future__ import annotations
 
@@ -122,7 +122,7 @@ def score(mesh, gt, n, seed):
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("datasets", nargs="+")
-    ap.add_argument("--views", default="2,4,8")
+    ap.add_argument("--view-counts", dest="views", default="2,4,8", help="view counts to evaluate")
     ap.add_argument("--repeats", type=int, default=3, help="random view subsets per frame and view count (< all views)")
     ap.add_argument("--res", type=int, default=96)
     ap.add_argument("--rule", action="append", metavar="'NAME [KEY=VALUE ...]'",

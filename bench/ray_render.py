@@ -1,6 +1,6 @@
 """Scaling of planning + rendering on one machine: local processes vs Ray workers, same job, same seed.
 
-    .venv/bin/python bench/ray_render.py [--frames 8] [--size 128] [--views 4] [--samples 8] [--repeats 1]
+    .venv/bin/python bench/ray_render.py [--frames 8] [--size 128] [--cameras 4] [--samples 8] [--repeats 1]
 
 Runs the same job (a warm grasp library, made first and not timed, as in a long job where every object's
 entry exists) four ways, each into a fresh folder, and checks that all four datasets are byte-identical:
@@ -85,7 +85,7 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--frames", type=int, default=8)
     ap.add_argument("--size", type=int, default=128)
-    ap.add_argument("--views", type=int, default=4)
+    ap.add_argument("--cameras", dest="views", type=int, default=4, help="cameras per frame")
     ap.add_argument("--samples", type=int, default=8)
     ap.add_argument("--repeats", type=int, default=1)
     a = ap.parse_args()

@@ -100,7 +100,7 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--res", type=int, default=256)
     ap.add_argument("--spp", type=int, default=16)
-    ap.add_argument("--views", type=int, default=8)
+    ap.add_argument("--cameras", dest="views", type=int, default=8, help="cameras per frame")
     ap.add_argument("--rounds", type=int, default=3)
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--memory-frames", type=int, default=30,

@@ -350,7 +350,7 @@ def start_render(context) -> JobRun:
     return JobRun("HOI render", job, _finish_render, cleanup=[job_dir], output=out)
 
 
-_VIEWS = re.compile(r"^\s*\d+\s*(,\s*\d+\s*)*$")
+_UNSAFE = re.compile(r"[^A-Za-z0-9_.-]")
 
 
 def _finish_reconstruct(context, run: JobRun) -> set:
@@ -432,12 +432,13 @@ def start_reconstruct(context) -> JobRun:
         elif not (frame and os.path.isdir(os.path.join(frame, "views"))):
             raise UserError(f"Frame folder {frame or '(empty)'}: expected views/ inside "
                             "(views/NN/rgb.png + camera.json)")
-        if not _VIEWS.match(s.views):
-            raise UserError(f"Views {s.views!r}: expected comma-separated indices such as 0,2,5")
-        views = ",".join(v.strip() for v in s.views.split(","))
+        # passed as typed: `hoi reconstruct` parses the selection (indices, view names or "all") and a
+        # bad one fails the job with hoi's own message, which the report shows
+        views = ",".join(v.strip() for v in s.views.split(",") if v.strip()) or "all"
         if not out:
             dataset = os.path.dirname(os.path.dirname(frame))
-            out = os.path.join(dataset + "-results", f"{os.path.basename(frame)}-v{views.replace(',', '-')}-{stamp}")
+            tag = _UNSAFE.sub("-", views.replace(",", "-"))[:40]
+            out = os.path.join(dataset + "-results", f"{os.path.basename(frame)}-v{tag}-{stamp}")
     if os.path.isdir(out) and os.listdir(out):
         for t in temp:
             shutil.rmtree(t, ignore_errors=True)

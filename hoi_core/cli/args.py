@@ -124,3 +124,26 @@ def parse_shard(text) -> tuple[int, int]:
         raise ValueError(f"--shard {text if isinstance(text, str) else f'{i}/{n}'}: need 0 <= i < n")
     return i, n
 
+
+
+class _Renamed(argparse.Action):
+    """The old spelling of a renamed option: stores into the new option's ``dest`` and says once, on
+    stderr, which name to use (the old one keeps working for scripts written against it)."""
+
+    def __init__(self, option_strings, dest, new: str = "", **kw):
+        self.new = new
+        super().__init__(option_strings, dest, **kw)
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        import sys
+        print(f"hoi: warning: {option_string} is deprecated in `{parser.prog}`: use {self.new} "
+              f"(--views is reserved for choosing views, e.g. `hoi reconstruct --views 0,2,5`)",
+              file=sys.stderr)
+        setattr(namespace, self.dest, values)
+
+
+def renamed_option(parser, new: str, old: str, **kw) -> None:
+    """Add ``new`` with ``kw`` and ``old`` as its deprecated, hidden alias (same ``dest``)."""
+    action = parser.add_argument(new, **kw)
+    parser.add_argument(old, dest=action.dest, action=_Renamed, new=new, type=kw.get("type"),
+                        metavar=kw.get("metavar"), default=argparse.SUPPRESS, help=argparse.SUPPRESS)

@@ -2,7 +2,7 @@
 ``hoi eval ihoi`` (the iHOI protocol)."""
 from __future__ import annotations
 
-from hoi_core.cli.args import grid_res, non_negative_int, positive_int
+from hoi_core.cli.args import grid_res, non_negative_int, positive_int, renamed_option
 
 
 def _list(s: str) -> tuple:
@@ -46,7 +46,7 @@ def register(sub):
     p.add_argument("--out", required=True, help="folder for multiview.{md,csv,json,png}")
     p.add_argument("--repeats", type=positive_int, default=6)
     p.add_argument("--max-views", type=positive_int, default=8)
-    p.add_argument("--views", default=None, metavar="1,2,4,8",
+    renamed_option(p, "--view-counts", "--views", default=None, metavar="1,2,4,8",
                    help="evaluate only these view counts (default: 1 … --max-views)")
     p.add_argument("--fusion", default="mean,confidence,mask",
                    help="svho with --wrist gt: comma-separated fusions to compare")
@@ -67,7 +67,8 @@ def register(sub):
     p.add_argument("--checkpoint", action="append", metavar="[NAME=]PATH",
                    help="iHOI checkpoint, repeatable for ablations (default: the shipped ihoi_cpu)")
     p.add_argument("--hand", default="gt,noisy,estimate", help="comma-separated hand sources: gt, noisy, estimate")
-    p.add_argument("--views", default="1", metavar="1,4,8", help="view counts (default 1: single-view iHOI)")
+    renamed_option(p, "--view-counts", "--views", default="1", metavar="1,4,8",
+                   help="view counts (default 1: single-view iHOI)")
     p.add_argument("--per-frame", type=positive_int, default=2, help="view subsets per frame and view count (default 2)")
     p.add_argument("--no-svho", action="store_true", help="leave out the SVHO rows")
     p.add_argument("--no-carve", action="store_true", help="leave out the hull-carved rows (2+ views)")
@@ -102,10 +103,10 @@ def cmd_multiview(args) -> int:
         from hoi_core.models.weights import path as shipped
         eval_multiview(args.dataset, args.checkpoint or shipped("svho"), args.out, args.repeats, args.max_views,
                        _list(args.fusion), _list(args.align or "gf,hand-frame"), split, args.max_frames, args.res,
-                       args.samples, args.seed, view_counts=_counts(args.views))
+                       args.samples, args.seed, view_counts=_counts(args.view_counts))
         return 0
     from hoi_core.infer.evaluation_estimate import ALIGNS, eval_multiview_estimate
-    eval_multiview_estimate(args.dataset, args.out, methods, wrists, args.repeats, _counts(args.views), args.max_views,
+    eval_multiview_estimate(args.dataset, args.out, methods, wrists, args.repeats, _counts(args.view_counts), args.max_views,
                             _list(args.align) if args.align else ALIGNS, split, args.max_frames, args.samples,
                             args.seed, svho_checkpoint=args.checkpoint, segmenter=args.segmenter,
                             keypoints=args.keypoints, resolver=args.resolver, ablation=not args.no_ablation,
@@ -120,7 +121,7 @@ def _counts(spec):
         return [int(x) for x in spec.split(",") if x.strip()]
     except ValueError:
         from hoi_core.errors import InputError
-        raise InputError(f"--views {spec!r}: expected comma-separated integers, e.g. 1,2,4,8") from None
+        raise InputError(f"--view-counts {spec!r}: expected comma-separated integers, e.g. 1,2,4,8") from None
 
 
 def cmd_ihoi(args) -> int:
@@ -135,7 +136,7 @@ def cmd_ihoi(args) -> int:
         if name in ckpts:
             raise InputError(f"--checkpoint {item}: the name {name!r} is used twice")
         ckpts[name] = path
-    eval_ihoi(args.dataset, args.out, ckpts or None, _list(args.hand), _counts(args.views) or [1], args.per_frame,
+    eval_ihoi(args.dataset, args.out, ckpts or None, _list(args.hand), _counts(args.view_counts) or [1], args.per_frame,
               None if args.split == "all" else args.split, args.max_frames, not args.no_carve, not args.no_svho,
               not args.no_refine, args.res, args.samples, args.seed)
     return 0

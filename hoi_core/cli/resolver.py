@@ -5,7 +5,8 @@ See hoi_core/train/hull_bank.py (what a sample is, the shard layout) and hoi_cor
 """
 from __future__ import annotations
 
-from hoi_core.cli.args import non_negative_int, positive_float, positive_int, probability, torch_device
+from hoi_core.cli.args import (non_negative_int, positive_float, positive_int, probability, renamed_option,
+                               torch_device)
 
 import sys
 
@@ -40,7 +41,8 @@ def register(sub) -> None:
     p.add_argument("--n", type=positive_int, required=True, help="number of samples")
     p.add_argument("--seed", type=non_negative_int, default=0)
     p.add_argument("--res", type=int, default=64, help="grid resolution (default 64, the resolver's)")
-    p.add_argument("--views", default="2,8", metavar="MIN,MAX", help="cameras per sample (default 2,8)")
+    renamed_option(p, "--cameras", "--views", default="2,8", metavar="MIN,MAX",
+                   help="cameras per sample (default 2,8)")
     p.add_argument("--size", default="192,256", metavar="MIN,MAX", help="square image side in px (default 192,256)")
     p.add_argument("--new-object-prob", type=probability, default=0.5,
                    help="probability of a new procedural pair instead of the template's own (default 0.5)")
@@ -80,7 +82,7 @@ def run_hull_bank(args) -> int:
 
     k, m = parse_shard(args.shard)
     cats = tuple(c.strip() for c in args.categories.split(",") if c.strip())
-    st = HullBankSettings(res=args.res, views=_pair(args.views, "views"), size=_pair(args.size, "size"),
+    st = HullBankSettings(res=args.res, views=_pair(args.cameras, "cameras"), size=_pair(args.size, "size"),
                           new_object_prob=args.new_object_prob, categories=cats, corrupt_prob=args.corrupt_prob,
                           template_split=args.template_split, templates=tuple(args.templates))
     rep = build_hull_bank(args.out, args.n, seed=args.seed, settings=st, shard=(k, m), shard_size=args.shard_size,

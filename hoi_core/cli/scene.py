@@ -1,7 +1,7 @@
 """``hoi scene sample``: sample one hand-object frame into a SceneSpec (+ meshes, textures)."""
 from __future__ import annotations
 
-from hoi_core.cli.args import non_negative_int, positive_int
+from hoi_core.cli.args import non_negative_int, positive_int, renamed_option
 
 import os
 
@@ -15,7 +15,8 @@ def register(sub) -> None:
                                  "(scene.json) with the meshes beside it (hand.npz, object.npz, "
                                  "distractor_XX.npz) and the pictures it uses in textures/.")
     p.add_argument("--seed", type=non_negative_int, default=0, help="frame seed (default 0)")
-    p.add_argument("--views", type=positive_int, default=None, help="cameras (default 8 for dexycb, 1 for obman)")
+    renamed_option(p, "--cameras", "--views", type=positive_int, default=None,
+                   help="number of cameras (default 8 for dexycb, 1 for obman)")
     p.add_argument("--rig", choices=("dexycb", "obman"), default="dexycb")
     p.add_argument("--clutter", default="0", metavar="N|MIN..MAX", help="distractor objects (e.g. 2 or 0..3)")
     p.add_argument("--category", action="append", default=None, metavar="NAME",
@@ -45,9 +46,9 @@ def run_sample(args) -> int:
 
     if args.seed < 0:
         raise InputError(f"--seed: must be >= 0, got {args.seed}")
-    views = args.views if args.views is not None else (8 if args.rig == "dexycb" else 1)
+    views = args.cameras if args.cameras is not None else (8 if args.rig == "dexycb" else 1)
     if views < 1:
-        raise InputError(f"--views: must be >= 1, got {views}")
+        raise InputError(f"--cameras: must be >= 1, got {views}")
     if min(args.width, args.height) < 8:
         raise InputError(f"--width/--height: at least 8 pixels, got {args.width}x{args.height}")
     if args.samples < 1:

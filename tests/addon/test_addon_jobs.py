@@ -149,7 +149,8 @@ def test_reconstruct_input_errors(registered, tmp_path):
     ck = tmp_path / "model.safetensors"
     ck.write_bytes(b"")
     s.checkpoint, s.views = str(ck), "0;1"
-    with pytest.raises(RuntimeError, match="Views"):
+    # the selection is hoi's to parse: the job fails with hoi reconstruct's own message
+    with pytest.raises(RuntimeError, match=r"--views: unknown view '0;1' \(this frame has views 00, 01"):
         bpy.ops.hoi.reconstruct()
     s.views, s.frame_dir = "0,1", str(tmp_path)
     with pytest.raises(RuntimeError, match="Frame folder"):

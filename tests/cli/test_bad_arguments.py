@@ -53,7 +53,7 @@ def _refused_by_argparse(argv, capsys):
     (["hand", "export", "--betas", "nan", *ZEROS9, "--out", "h.glb"], "--betas", "finite"),
     # plain-int / plain-float options that used to reach the code unchecked
     (["scene", "sample", "--width", "0", "--out", "s.json"], "--width", "at least 1"),
-    (["scene", "sample", "--views", "-2", "--out", "s.json"], "--views", "at least 1"),
+    (["scene", "sample", "--cameras", "-2", "--out", "s.json"], "--cameras", "at least 1"),
     (["eval", "meshes", "--pred", "p", "--gt", "g", "--samples", "-5"], "--samples", "at least 1"),
     (["eval", "multiview", "--dataset", "d", "--out", "o", "--max-views", "0"], "--max-views", "at least 1"),
     (["dataset", "hull-bank", "--out", "b", "--templates", "t", "--n", "2", "--corrupt-prob", "1.5"],

@@ -322,7 +322,7 @@ def test_cli_hull_bank_and_train(templates, tmp_path, capsys):
     cli.register(sub)
     out = tmp_path / "clibank"
     args = parser.parse_args(["dataset", "hull-bank", "--templates", str(templates), "--out", str(out), "--n", "3",
-                              "--seed", "1", "--res", str(RES), "--views", "2,3", "--size", "64,80",
+                              "--seed", "1", "--res", str(RES), "--cameras", "2,3", "--size", "64,80",
                               "--categories", "box", "--shard-size", "2", "--no-progress"])
     assert args.func(args) == 0
     assert "2 shards written" in capsys.readouterr().out
@@ -331,7 +331,7 @@ def test_cli_hull_bank_and_train(templates, tmp_path, capsys):
                               "--device", "cpu", "--quiet", "--ckpt-every", "3"])
     assert args.func(args) == 0
     assert (tmp_path / "r" / "model.safetensors").is_file()
-    with pytest.raises(InputError, match="--views"):
+    with pytest.raises(InputError, match="--cameras"):
         args = parser.parse_args(["dataset", "hull-bank", "--templates", str(templates), "--out", str(out),
-                                  "--n", "3", "--views", "a,b"])
+                                  "--n", "3", "--cameras", "a,b"])
         args.func(args)

@@ -196,7 +196,7 @@ def test_shard_parsing():
 @pytest.mark.slow
 def test_scene_sample_cli(tmp_path, capsys):
     out = tmp_path / "s" / "scene.json"
-    rc = hoi_main(["scene", "sample", "--seed", "5", "--views", "2", "--clutter", "1", "--width", "64",
+    rc = hoi_main(["scene", "sample", "--seed", "5", "--cameras", "2", "--clutter", "1", "--width", "64",
                    "--height", "64", "--category", "can", "--out", str(out)])
     assert rc == 0
     s = spec.load(out, check_meshes=True)

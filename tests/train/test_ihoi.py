@@ -126,7 +126,7 @@ def test_reconstruct_and_eval_through_the_cli(hoi, fake_dataset, ihoi_ckpt, tmp_
     assert hoi("reconstruct", frame, "--carve", "--out", tmp_path / "r4") == 2
     ev = tmp_path / "ev"
     assert hoi("eval", "ihoi", "--dataset", fake_dataset, "--checkpoint", f"joints={ihoi_ckpt}", "--hand", "gt,noisy",
-               "--views", "1,2", "--per-frame", "1", "--split", "all", "--no-svho", "--samples", "1000",
+               "--view-counts", "1,2", "--per-frame", "1", "--split", "all", "--no-svho", "--samples", "1000",
                "--out", ev) == 0
     summary = json.loads((ev / "ihoi.json").read_text())
     keys = {(r["method"], r["hand"], r["views"]) for r in summary["rows"]}

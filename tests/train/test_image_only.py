@@ -141,7 +141,7 @@ def test_eval_multiview_oracle_2d_reaches_the_geometric_bound(rendered, tmp_path
     ds = rendered["root"] / "ds"
     out = tmp_path / "ev"
     assert main(["eval", "multiview", "--dataset", str(ds), "--split", "all", "--method", "image-only,svho",
-                 "--oracle-2d", "1.0", "--views", "2,8", "--repeats", "1", "--samples", "2000",
+                 "--oracle-2d", "1.0", "--view-counts", "2,8", "--repeats", "1", "--samples", "2000",
                  "--out", str(out)]) == 0
     rows = {(r["method"], r["align"], r["views"]): r for r in csv.DictReader(open(out / "multiview_estimate.csv"))}
     r8 = rows[("image-only (estimate wrist)", "world", "8")]
@@ -156,7 +156,9 @@ def test_eval_multiview_oracle_2d_reaches_the_geometric_bound(rendered, tmp_path
     capsys.readouterr()
     assert main(["eval", "multiview", "--dataset", str(ds), "--split", "all", "--views", "9",
                  "--out", str(tmp_path / "e2")]) == 2
-    assert "the frames have only 8 views" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert "the frames have only 8 views" in err
+    assert "--views is deprecated" in err and "use --view-counts" in err   # the old spelling still works
 
 
 @pytest.mark.slow

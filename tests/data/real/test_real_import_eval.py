@@ -147,7 +147,7 @@ def test_eval_multiview_on_dexycb_end_to_end(dex, cache_dir, tmp_path, capsys):
     """The smallest honest end-to-end run: `hoi eval multiview --dataset dexycb:PATH` with the annotations in
     place of the 2D networks (--oracle-2d 1), 8 views, one frame; with the MANO file every metric is there,
     without it the hand-mesh metrics are skipped with a message and MPJPE and the object metrics remain."""
-    args = ["eval", "multiview", "--split", "test", "--method", "image-only", "--oracle-2d", "1", "--views", "8",
+    args = ["eval", "multiview", "--split", "test", "--method", "image-only", "--oracle-2d", "1", "--view-counts", "8",
             "--repeats", "1", "--max-frames", "1", "--samples", "1000", "--no-ablation"]
     spec = f"dexycb:{dex.root}?partial=true&mano={dex.mano}"
     assert main(args + ["--dataset", spec, "--out", str(tmp_path / "ev")]) == 0
@@ -167,7 +167,7 @@ def test_eval_multiview_on_dexycb_end_to_end(dex, cache_dir, tmp_path, capsys):
     assert np.isnan(float(r0[("image-only (estimate wrist)", "gf", "8")]["object_fscore@10mm_mean"]))
     # SVHO's own protocol (annotated wrist) on the same cached import
     assert main(["eval", "multiview", "--dataset", f"dexycb:{dex.root}?partial=true", "--split", "test",
-                 "--method", "svho", "--wrist", "gt", "--fusion", "mean", "--views", "8", "--repeats", "1",
+                 "--method", "svho", "--wrist", "gt", "--fusion", "mean", "--view-counts", "8", "--repeats", "1",
                  "--max-frames", "1", "--samples", "1000", "--out", str(tmp_path / "sv")]) == 0
     printed = capsys.readouterr().out
     assert "using the import" in printed and "without a ground-truth hand mesh" in printed
