@@ -72,8 +72,12 @@ def _discard_new_runs() -> None:
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    from hoi_core.cli import jsonout
     try:
-        rc = args.func(args)
+        with jsonout.guard(args) as emitted:
+            rc = args.func(args)
+        if not rc and not emitted():
+            raise RuntimeError(f"hoi {args.command}: --json given but the command wrote no summary")
     except HoiError as e:
         _discard_new_runs()
         print(f"error: {e}", file=sys.stderr)
