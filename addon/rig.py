@@ -26,22 +26,18 @@ from . import core
 _skeleton = core._load("hand.skeleton")
 JOINT_NAMES = tuple(_skeleton.JOINT_NAMES)
 PARENTS = tuple(int(p) for p in _skeleton.PARENTS)
+_KEYPOINT = {n: i for i, n in enumerate(_skeleton.KEYPOINT_NAMES)}
 # position of each MANO joint in manopth's 21-keypoint order (wrist, thumb x4, index x4, ...)
-JOINT_TO_KEYPOINT = (0, 5, 6, 7, 9, 10, 11, 17, 18, 19, 13, 14, 15, 1, 2, 3)
+JOINT_TO_KEYPOINT = tuple(_KEYPOINT[n] for n in JOINT_NAMES)
 # tail of each bone: its child joint, the fingertip keypoint for distal joints, middle1 for the wrist
-TAIL_KEYPOINT = (9, 6, 7, 8, 10, 11, 12, 18, 19, 20, 14, 15, 16, 2, 3, 4)
+TAIL_KEYPOINT = tuple(
+    _KEYPOINT["middle1"] if j == 0 else
+    _KEYPOINT[JOINT_NAMES[PARENTS.index(j)]] if j in PARENTS else
+    _KEYPOINT[JOINT_NAMES[j].rstrip("0123456789") + "_tip"]
+    for j in range(len(JOINT_NAMES)))
+# Rodrigues (axis-angle -> rotation matrix): the toolkit's one numpy copy
+rodrigues = core._load("geometry.transforms").rodrigues
 ARMATURE_KEY = "hoi_hand"  # custom property marking armatures built here
-
-
-def rodrigues(aa) -> np.ndarray:
-    """Axis-angle (3,) -> rotation matrix (3,3)."""
-    aa = np.asarray(aa, dtype=np.float64)
-    theta = float(np.linalg.norm(aa))
-    if theta < 1e-12:
-        return np.eye(3)
-    k = aa / theta
-    Kx = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
-    return np.eye(3) + np.sin(theta) * Kx + (1 - np.cos(theta)) * (Kx @ Kx)
 
 
 def _squeeze(a) -> np.ndarray:
@@ -115,11 +111,11 @@ def pose_armature(arm_obj, global_orient=None, hand_pose=None) -> None:
     """Pose a model rig with MANO parameters (axis-angles; None keeps that part's rotation)."""
     rots = {}
     if global_orient is not None:
-        rots[0] = rodrigues(global_orient)
+        rots[0] = rodrigues(np.asarray(global_orient, dtype=np.float64).reshape(3))
     if hand_pose is not None:
         hp = np.asarray(hand_pose, dtype=np.float64).reshape(15, 3)
-        for j in range(1, 16):
-            rots[j] = rodrigues(hp[j - 1])
+        for j, R in enumerate(rodrigues(hp), start=1):
+            rots[j] = R
     for j, R in rots.items():
         pb = arm_obj.pose.bones[JOINT_NAMES[j]]
         B = np.array(pb.bone.matrix_local.to_3x3())

@@ -41,8 +41,9 @@ vertices are split at UV seams) with ``vmap`` (N,) int32, each vertex's index in
 API: :class:`Result` (meshes held in the hand frame; :meth:`Result.mesh_w` gives world ones),
 :func:`write_result` (validates, writes to a temporary folder beside the target, then renames it
 into place), :func:`read_result` (validates everything, including that every ``*_w`` mesh equals
-``wTh`` applied to its ``*_h`` mesh), :func:`from_frame` (a rendered dataset frame's ground truth
-as a Result), :func:`read_ply` (``from_frame``'s PLY reader: :mod:`hoi_core.data.ply`, the project's one).
+``wTh`` applied to its ``*_h`` mesh), :func:`read_ply` (a PLY as a :class:`Mesh`, through
+:mod:`hoi_core.data.ply`, the project's one reader) and :func:`from_frame` (a dataset frame's ground
+truth as a Result; it lives in :mod:`hoi_core.data.ground_truth`, with the dataset access layer).
 """
 from __future__ import annotations
 
@@ -50,7 +51,6 @@ import json
 import os
 import shutil
 import tempfile
-import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -59,6 +59,7 @@ import numpy as np
 from . import __version__, atomic
 from .data import ply as _ply
 from .errors import InputError
+from .geometry import transforms as _tf
 
 FORMAT = "hoi-result"
 VERSION = 2
@@ -232,10 +233,9 @@ def _finite_array(x, shape, where: str) -> np.ndarray:
 
 def _rigid(x, where: str) -> np.ndarray:
     T = _finite_array(x, (4, 4), where)
-    R = T[:3, :3]
-    if not np.allclose(T[3], [0, 0, 0, 1], atol=1e-6):
+    if np.max(np.abs(T[3] - (0.0, 0.0, 0.0, 1.0))) > _tf.RIGID_TOL:
         raise _err(where, "last row must be [0, 0, 0, 1]")
-    if not np.allclose(R @ R.T, np.eye(3), atol=1e-4) or np.linalg.det(R) < 0:
+    if not _tf.is_rigid(T):
         raise _err(where, "rotation part is not a proper rotation (orthonormal, det +1)")
     return T
 
@@ -710,7 +710,7 @@ def _from_doc(doc, folder: Path) -> Result:
 
 
 # ----------------------------------------------------------------------------------------------
-# PLY (the dataset's meshes/*.ply) and a frame's ground truth as a Result
+# PLY (the dataset's meshes/*.ply) as a Mesh; a frame's ground truth: hoi_core.data.ground_truth
 
 def read_ply(path) -> Mesh:
     """A triangle mesh from a PLY file (the project's one reader, :func:`hoi_core.data.ply.read_ply`:
@@ -723,87 +723,9 @@ def read_ply(path) -> Mesh:
     return _check_mesh(Mesh(m.vertices, m.faces, m.colors), str(path))
 
 
-def _read_json(path: Path, what: str):
-    if not path.is_file():
-        raise InputError(f"{path}: missing ({what})")
-    try:
-        return json.loads(path.read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
-        raise InputError(f"{path}: not valid JSON ({e})") from None
-    except RecursionError:
-        raise InputError(f"{path}: not valid JSON (nested too deeply)") from None
-
-
 def from_frame(frame_dir) -> Result:
-    """The ground truth of a rendered dataset frame (``DIR/frames/000000``) as a :class:`Result`.
-
-    Reads ``scene.json`` (the SceneSpec: hand parameters, ``wTh``, ``joints_h``, materials,
-    ``wTo``), ``meshes/hand.ply`` and ``meshes/object.ply`` (world frame) and every
-    ``views/NN/camera.json`` with its ``rgb.png``. Raises :class:`InputError` naming the file.
-    """
-    t0 = time.perf_counter()
-    frame = Path(frame_dir)
-    if not frame.is_dir():
-        raise InputError(f"FRAME_DIR {frame}: not a folder")
-    scene = _read_json(frame / "scene.json", "the frame's SceneSpec")
-    if not isinstance(scene, dict) or not isinstance(scene.get("hand"), dict):
-        raise InputError(f"{frame / 'scene.json'}: no 'hand' entry (not a SceneSpec)")
-    hand = scene["hand"]
-    try:
-        wTh = _rigid(hand.get("wTh"), "hand.wTh")
-        joints_h = _finite_array(hand.get("joints_h"), (N_KEYPOINTS, 3), "hand.joints_h")
-    except ResultError as e:
-        raise InputError(f"{frame / 'scene.json'}: {e}") from None
-    hTw = np.linalg.inv(wTh)
-    meshes = {}
-    for part in ("hand", "object"):
-        p = frame / "meshes" / f"{part}.ply"
-        if not p.is_file():
-            raise InputError(f"{p}: missing (the frame's {part} mesh, world frame)")
-        meshes[part] = read_ply(p).transformed(hTw)
-    params = None
-    if all(k in hand for k in PARAM_SIZES):
-        params = {"model": hand.get("model", "builtin"), **{k: hand[k] for k in PARAM_SIZES}}
-    obj = scene.get("object") or {}
-    if not isinstance(obj, dict):
-        raise InputError(f"{frame / 'scene.json'}: object: expected an object, got {type(obj).__name__}")
-    views = []
-    vdir = frame / "views"
-    for d in sorted(vdir.iterdir()) if vdir.is_dir() else []:
-        if not d.is_dir():
-            continue
-        cpath = d / "camera.json"
-        cam = _read_json(cpath, "the view's camera")
-        if not isinstance(cam, dict):
-            raise InputError(f"{cpath}: expected a JSON object with K, cTw, width, height")
-        try:
-            K = _intrinsics(cam.get("K"), "K")
-            cTw = _rigid(cam.get("cTw"), "cTw")
-        except ResultError as e:
-            raise InputError(f"{cpath}: {e}") from None
-        size = []
-        for key in ("width", "height"):
-            if key not in cam:
-                raise InputError(f"{cpath}: {key}: missing (the image size in pixels)")
-            x = cam[key]
-            if (isinstance(x, bool) or not isinstance(x, (int, float)) or not np.isfinite(x)
-                    or x != int(x) or x < 1):
-                raise InputError(f"{cpath}: {key}: expected a positive integer (pixels), got {x!r}")
-            size.append(int(x))
-        image = d / "rgb.png"
-        views.append(View(d.name, size[0], size[1], K, cTw, image if image.is_file() else None))
-    if not views:
-        raise InputError(f"{vdir}: no views (expected views/00/camera.json, ...)")
-    wTo = obj.get("wTo")
-    return validate(Result(
-        wTh=wTh, hand=meshes["hand"], object=meshes["object"], id=str(scene.get("id", frame.name)),
-        side=hand.get("side", "right"), hand_params=params,
-        joints_w=joints_h @ wTh[:3, :3].T + wTh[:3, 3],
-        hand_material=_check_material(hand.get("material"), "hand.material"),
-        object_material=_check_material(obj.get("material"), "object.material"),
-        object_category=obj.get("category"), object_id=obj.get("id"),
-        wTo=None if wTo is None else _rigid(wTo, "object.wTo"),
-        views=views,
-        source={"kind": "ground-truth", "frame_dir": str(frame.resolve())},
-        timings={"from_frame_s": round(time.perf_counter() - t0, 4)},
-    ))
+    """The ground truth of a rendered dataset frame (``DIR/frames/000000``) as a :class:`Result`:
+    moved to :func:`hoi_core.data.ground_truth.from_frame` (the dataset access layer; this module is
+    the Result format only). Raises :class:`InputError` naming the file."""
+    from .data.ground_truth import from_frame as _from_frame
+    return _from_frame(frame_dir)

@@ -43,6 +43,7 @@ import numpy as np
 from hoi_core.data import format as fmt
 from hoi_core.data import ply
 from hoi_core.errors import InputError
+from hoi_core.geometry.transforms import is_rigid as _rigid  # the one rigid check (RIGID_TOL)
 
 
 # Cycles renders an image texture it failed to load as this exact colour; a view with at least
@@ -72,15 +73,6 @@ def _json(path, problems, where):
     except RecursionError:
         problems.append(Problem("bad-json", where, f"{os.path.basename(path)}: JSON nested too deeply"))
     return None
-
-
-def _rigid(T) -> bool:
-    T = np.asarray(T, dtype=np.float64)
-    if T.shape != (4, 4) or not np.isfinite(T).all():
-        return False
-    R = T[:3, :3]
-    return (np.allclose(R.T @ R, np.eye(3), atol=1e-4) and np.linalg.det(R) > 0
-            and np.allclose(T[3], [0, 0, 0, 1], atol=1e-6))
 
 
 def check_camera(cam, where, problems) -> bool:

@@ -1,7 +1,21 @@
-"""4×4 homogeneous transforms named ``aTb`` (maps points in frame b to frame a). Pure numpy."""
+"""4×4 homogeneous transforms named ``aTb`` (maps points in frame b to frame a). Pure numpy.
+
+The one numpy home of the small rotation and camera helpers (field report D3–D5): Rodrigues
+(:func:`rodrigues`, batched), :func:`inverse`, :func:`look_at_cTw` (the OpenCV camera convention of
+``hoi_core.scene.spec``) and the rigid-matrix check (:func:`is_rigid`, one :data:`RIGID_TOL`).
+``hoi_core.scene.spec`` keeps standard-library twins of ``look_at_cTw`` and the rigid check (it must
+stay stdlib); tests/geometry/test_transforms_twins.py holds them equal. The torch Rodrigues lives in
+``hoi_core.hand.model``. Light (numpy only): vendored into the Blender extension.
+"""
 from __future__ import annotations
 
+import math
+
 import numpy as np
+
+#: The one tolerance of "is this matrix rigid": the largest deviation allowed of each entry of
+#: RᵀR from I and of the last row from (0, 0, 0, 1). ``hoi_core.scene.spec.RIGID_TOL`` is the same.
+RIGID_TOL = 1e-4
 
 
 def as_matrix(T, name: str = "transform") -> np.ndarray:
@@ -55,17 +69,64 @@ def compose(*Ts) -> np.ndarray:
     return out
 
 
-def axis_angle_to_matrix(aa) -> np.ndarray:
-    """Rodrigues: axis-angle (3,) → rotation 3×3."""
-    aa = np.asarray(aa, dtype=np.float64).reshape(3)
-    th = np.linalg.norm(aa)
-    if th < 1e-12:
-        return np.eye(3)
-    k = aa / th
-    K = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
-    return np.eye(3) + np.sin(th) * K + (1 - np.cos(th)) * K @ K
+def rodrigues(r) -> np.ndarray:
+    """Axis-angle (...,3) → rotation matrices (...,3,3); smooth at zero (the numpy twin of
+    ``hoi_core.hand.model.rodrigues``: θ = sqrt(|r|² + 1e-16), no branch)."""
+    r = np.asarray(r, dtype=np.float64)
+    theta = np.sqrt((r * r).sum(-1, keepdims=True) + 1e-16)
+    k = r / theta
+    kx, ky, kz = k[..., 0], k[..., 1], k[..., 2]
+    z = np.zeros_like(kx)
+    K = np.stack([z, -kz, ky, kz, z, -kx, -ky, kx, z], -1).reshape(r.shape[:-1] + (3, 3))
+    s = np.sin(theta)[..., None]
+    c = np.cos(theta)[..., None]
+    return np.eye(3) + s * K + (1.0 - c) * (K @ K)
 
 
-def is_rigid(T, atol: float = 1e-6) -> bool:
-    R = np.asarray(T, dtype=np.float64)[:3, :3]
-    return bool(np.allclose(R.T @ R, np.eye(3), atol=atol) and np.linalg.det(R) > 0)
+#: Rodrigues under its descriptive name: axis-angle (...,3) → rotation (...,3,3).
+axis_angle_to_matrix = rodrigues
+
+
+def is_rigid(T, tol: float = RIGID_TOL) -> bool:
+    """Whether ``T`` is a finite 4×4 rigid transform: every entry of RᵀR within ``tol`` of I, the
+    last row within ``tol`` of (0, 0, 0, 1), det R > 0 (no reflection, no scale)."""
+    m = np.asarray(T, dtype=np.float64)
+    if m.shape != (4, 4) or not np.all(np.isfinite(m)):
+        return False
+    R = m[:3, :3]
+    return bool(np.max(np.abs(m[3] - (0.0, 0.0, 0.0, 1.0))) <= tol
+                and np.max(np.abs(R.T @ R - np.eye(3))) <= tol and np.linalg.det(R) > 0)
+
+
+def _unit3(a: np.ndarray) -> np.ndarray:
+    n = math.sqrt(a[0] * a[0] + a[1] * a[1] + a[2] * a[2])
+    if n < 1e-12:
+        raise ValueError("zero-length vector")
+    return a / n
+
+
+def _cross3(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
+
+
+def look_at_cTw(eye, target, up=(0.0, 0.0, 1.0), roll_deg: float = 0.0) -> np.ndarray:
+    """OpenCV world→camera transform (4×4) of a camera at ``eye`` looking at ``target`` (z forward,
+    y down, x right; ``up`` is the world direction that appears up in the image), then rolled by
+    ``roll_deg`` about its optical axis. Equal to the last bit to ``hoi_core.scene.spec.look_at_cTw``
+    (the same operations in the same order) and to ``hoi_core.scene.sample.look_at_cTw`` with a roll."""
+    eye = np.asarray(eye, dtype=np.float64).reshape(3)
+    z = _unit3(np.asarray(target, dtype=np.float64).reshape(3) - eye)
+    x = _cross3(z, np.asarray(up, dtype=np.float64).reshape(3))
+    if math.sqrt(x[0] * x[0] + x[1] * x[1] + x[2] * x[2]) < 1e-9:  # looking along up
+        x = _cross3(z, np.array([0.0, 1.0, 0.0]) if abs(z[1]) < 0.9 else np.array([1.0, 0.0, 0.0]))
+    x = _unit3(x)
+    y = _cross3(z, x)
+    cTw = np.eye(4)
+    cTw[0, :3], cTw[1, :3], cTw[2, :3] = x, y, z  # rows: camera axes in world coordinates
+    for i in range(3):
+        cTw[i, 3] = -(cTw[i, 0] * eye[0] + cTw[i, 1] * eye[1] + cTw[i, 2] * eye[2])
+    if roll_deg:
+        a = math.radians(roll_deg)
+        c, s = math.cos(a), math.sin(a)
+        cTw = make(np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])) @ cTw
+    return cTw

@@ -18,6 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
+from hoi_core.geometry.transforms import rodrigues  # noqa: F401  (re-exported: numpy_hand.rodrigues)
 from hoi_core.hand import skeleton
 
 DATA = Path(__file__).with_name("data") / "builtin_right.npz"
@@ -159,19 +160,6 @@ def builtin_arrays(side: str = "right") -> dict:
 
 
 # ---------------------------------------------------------------------------------------------
-
-def rodrigues(r: np.ndarray) -> np.ndarray:
-    """Axis-angle (...,3) -> rotation matrices (...,3,3)."""
-    r = np.asarray(r, dtype=np.float64)
-    theta = np.sqrt((r * r).sum(-1, keepdims=True) + 1e-16)
-    k = r / theta
-    kx, ky, kz = k[..., 0], k[..., 1], k[..., 2]
-    z = np.zeros_like(kx)
-    K = np.stack([z, -kz, ky, kz, z, -kx, -ky, kx, z], -1).reshape(r.shape[:-1] + (3, 3))
-    s = np.sin(theta)[..., None]
-    c = np.cos(theta)[..., None]
-    return np.eye(3) + s * K + (1.0 - c) * (K @ K)
-
 
 def _batch(x, n, name, B):
     if x is None:
