@@ -67,20 +67,14 @@ def fit_ae(tsdfs, steps: int, seed=0):
 
 
 def fake_views(n=8, size=256, seed=0):
+    from hoi_core.geometry.transforms import look_at_cTw
     from hoi_core.train.datasets import ViewData
     rng = np.random.default_rng(seed)
     views = []
     for i in range(n):
         ang = 2 * np.pi * i / n
         eye = np.array([0.06, 0, -0.03]) + 0.6 * np.array([np.cos(ang), np.sin(ang), 0.3])
-        z = np.array([0.06, 0, -0.03]) - eye
-        z /= np.linalg.norm(z)
-        x = np.cross(z, [0, 0, 1.0])
-        x /= np.linalg.norm(x)
-        y = np.cross(z, x)
-        cTw = np.eye(4)
-        cTw[:3, :3] = np.stack([x, y, z])
-        cTw[:3, 3] = -cTw[:3, :3] @ eye
+        cTw = look_at_cTw(eye, [0.06, 0, -0.03])
         K = np.array([[300.0, 0, size / 2], [0, 300.0, size / 2], [0, 0, 1]])
         img = rng.integers(0, 255, (size, size, 3), dtype=np.uint8)
         views.append(ViewData(f"{i:02d}", img, K, cTw, size, size, None))

@@ -33,6 +33,7 @@ def cylinder(radius, height, n=48):
 
 def make(tmp: Path) -> Path:
     from hoi_core import result as R
+    from hoi_core.geometry.transforms import look_at_cTw
     from hoi_core.hand import numpy_hand, poses
 
     arrays = numpy_hand.builtin_arrays("right")
@@ -56,14 +57,7 @@ def make(tmp: Path) -> Path:
                    views=[], source={"kind": "example"})
     for i, a in enumerate((0.3, 2.4, 4.2)):
         eye = j[0] + np.array([0.45 * math.cos(a), 0.45 * math.sin(a), 0.25])
-        z = j[9] - eye
-        z /= np.linalg.norm(z)
-        x = np.cross(z, [0, 0, 1.0])
-        x /= np.linalg.norm(x)
-        y = np.cross(z, x)
-        T = np.eye(4)
-        T[:3, :3] = np.stack([x, y, z])
-        T[:3, 3] = -T[:3, :3] @ eye
+        T = look_at_cTw(eye, j[9])
         res.views.append(R.View(f"{i:02d}", 320, 240, vt.K, T, None))
     return R.write_result(res, tmp / "power")
 

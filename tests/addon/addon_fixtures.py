@@ -6,6 +6,8 @@ from pathlib import Path
 
 import numpy as np
 
+from hoi_core.geometry.transforms import look_at_cTw
+
 
 def evaluated_world_vertices(bpy, obj):
     """World-frame vertices of ``obj`` after its modifiers and armature (the evaluated mesh)."""
@@ -18,19 +20,8 @@ def evaluated_world_vertices(bpy, obj):
     return v.reshape(-1, 3) @ M[:3, :3].T + M[:3, 3]
 
 
-def look_at(eye, target, up=(0.0, 0.0, 1.0)):
-    """cTw of an OpenCV camera at ``eye`` looking at ``target`` (y down)."""
-    eye, target, up = (np.asarray(x, float) for x in (eye, target, up))
-    z = target - eye
-    z /= np.linalg.norm(z)
-    x = np.cross(z, up)
-    x /= np.linalg.norm(x)
-    y = np.cross(z, x)
-    R = np.stack([x, y, z])
-    T = np.eye(4)
-    T[:3, :3] = R
-    T[:3, 3] = -R @ eye
-    return T
+#: cTw of an OpenCV camera at ``eye`` looking at ``target`` (y down): the toolkit's one look-at
+look_at = look_at_cTw
 
 
 def write_png(path, w, h, seed=0):

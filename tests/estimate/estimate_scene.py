@@ -9,30 +9,17 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from hoi_core.geometry.transforms import look_at_cTw, rodrigues  # noqa: F401  (look_at_cTw: used by tests)
+
 SIZE = 160
 N_VIEWS = 8
 
 
 def rot(axis, ang):
-    axis = np.asarray(axis, float) / np.linalg.norm(axis)
-    K = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
-    return np.eye(3) + np.sin(ang) * K + (1 - np.cos(ang)) * K @ K
+    """Rotation by ``ang`` radians about ``axis``."""
+    return rodrigues(np.asarray(axis, float) / np.linalg.norm(axis) * ang)
 
 
-def look_at_cTw(eye, target):
-    """OpenCV camera at ``eye`` looking at ``target`` (x right, y down, z forward, world z up)."""
-    eye = np.asarray(eye, float)
-    z = np.asarray(target, float) - eye
-    z /= np.linalg.norm(z)
-    up = np.array([0, 0, 1.0]) if abs(z[2]) < 0.9 else np.array([0, 1.0, 0])
-    x = np.cross(z, up)
-    x /= np.linalg.norm(x)
-    y = np.cross(z, x)
-    R = np.stack([x, y, z])
-    T = np.eye(4)
-    T[:3, :3] = R
-    T[:3, 3] = -R @ eye
-    return T
 
 
 def apply(T, p):

@@ -12,6 +12,7 @@ from hoi_core.estimate.handfit import (GraspPosePrior, HandFit, HandKinematics, 
                                        keypoints_world)
 from hoi_core.estimate.triangulate import triangulate
 from hoi_core.geometry.camera import project_world
+from hoi_core.geometry.transforms import look_at_cTw
 from hoi_core.hand import HandModel, frames, limits
 from hoi_core.hand.model import rodrigues
 
@@ -26,20 +27,8 @@ def _one_thread():
     torch.set_num_threads(old)
 
 
-def look_at(eye, target):
-    eye = np.asarray(eye, float)
-    z = np.asarray(target, float) - eye
-    z /= np.linalg.norm(z)
-    x = np.cross(z, [0.0, 0.0, 1.0])
-    x /= np.linalg.norm(x)
-    T = np.eye(4)
-    T[:3, :3] = np.stack([x, np.cross(z, x), z])
-    T[:3, 3] = -T[:3, :3] @ eye
-    return T
-
-
 def ring(target, n=8, radius=0.6):
-    Ts = [look_at(np.array([radius * np.cos(a), radius * np.sin(a), 0.3 if i % 2 else 0.1]) + target, target)
+    Ts = [look_at_cTw(np.array([radius * np.cos(a), radius * np.sin(a), 0.3 if i % 2 else 0.1]) + target, target)
           for i, a in enumerate(2 * np.pi * np.arange(n) / n)]
     K = np.array([[F_PX, 0, SIZE / 2], [0, F_PX, SIZE / 2], [0, 0, 1.0]])
     return np.stack([K] * n), np.stack(Ts)

@@ -8,22 +8,9 @@ import pytest
 from hoi_core.errors import InputError
 from hoi_core.estimate.triangulate import Triangulation, reprojection_errors, triangulate
 from hoi_core.geometry.camera import project_world
+from hoi_core.geometry.transforms import look_at_cTw
 
 F_PX, SIZE = 300.0, 256
-
-
-def look_at(eye, target):
-    """OpenCV cTw of a camera at ``eye`` looking at ``target`` (world z up)."""
-    eye = np.asarray(eye, float)
-    z = np.asarray(target, float) - eye
-    z /= np.linalg.norm(z)
-    x = np.cross(z, [0.0, 0.0, 1.0])
-    x /= np.linalg.norm(x)
-    y = np.cross(z, x)
-    T = np.eye(4)
-    T[:3, :3] = np.stack([x, y, z])
-    T[:3, 3] = -T[:3, :3] @ eye
-    return T
 
 
 def ring(n=8, radius=0.6, target=(0.0, 0.0, 0.0)):
@@ -31,7 +18,7 @@ def ring(n=8, radius=0.6, target=(0.0, 0.0, 0.0)):
     for i in range(n):
         a = 2 * np.pi * i / n
         eye = np.array([radius * np.cos(a), radius * np.sin(a), 0.3 if i % 2 else 0.1]) + target
-        Ts.append(look_at(eye, target))
+        Ts.append(look_at_cTw(eye, target))
         Ks.append(np.array([[F_PX, 0, SIZE / 2], [0, F_PX, SIZE / 2], [0, 0, 1.0]]))
     return np.stack(Ks), np.stack(Ts)
 
@@ -137,7 +124,7 @@ def test_points_behind_a_camera(scene):
     X, Ks, Ts, uv = scene
     # camera 8 sits inside the ring looking away from the points: they are behind it; its
     # "detections" are what the pinhole formula gives for z < 0 (the mirrored projection)
-    T_away = look_at([0.0, 0.0, 0.4], [0.3, 0.2, 2.0])
+    T_away = look_at_cTw([0.0, 0.0, 0.4], [0.3, 0.2, 2.0])
     Xc = X @ T_away[:3, :3].T + T_away[:3, 3]
     assert np.all(Xc[:, 2] < 0)
     uv_away = Xc[:, :2] / Xc[:, 2:] * F_PX + SIZE / 2

@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from hoi_core.data.raster import zbuffer
+from hoi_core.geometry.transforms import look_at_cTw
 from hoi_core.result import Mesh
 
 
@@ -53,9 +54,7 @@ def pattern(p) -> np.ndarray:
 
 def look_at(eye, target=(0, 0, 0), up=(0, 0, 1)) -> np.ndarray:
     """OpenCV cTw of a camera at ``eye`` looking at ``target`` (x right, y down, z forward)."""
-    from hoi_core.scene.spec import look_at_cTw
-
-    return np.asarray(look_at_cTw([float(x) for x in eye], [float(x) for x in target], [float(x) for x in up]))
+    return look_at_cTw(eye, target, up)
 
 
 def intrinsics(W=128, H=128, f=160.0) -> np.ndarray:

@@ -18,6 +18,8 @@ from pathlib import Path
 import numpy as np
 from PIL import Image
 
+from hoi_core.geometry.transforms import look_at_cTw
+
 F4 = np.diag([1.0, -1.0, -1.0, 1.0])
 F3 = F4[:3, :3]
 
@@ -143,16 +145,8 @@ def apply(T, p):
     return np.asarray(p) @ T[:3, :3].T + T[:3, 3]
 
 
-def look_at(eye, target, up=(0.0, 0.0, 1.0)) -> np.ndarray:
-    """cTw of an OpenCV camera at ``eye`` looking at ``target`` (world z up)."""
-    eye, target = np.asarray(eye, float), np.asarray(target, float)
-    f = target - eye
-    f /= np.linalg.norm(f)
-    r = np.cross(f, up)
-    r /= np.linalg.norm(r)
-    d = np.cross(f, r)
-    R = np.stack([r, d, f])
-    return rigid(R, -R @ eye)
+#: cTw of an OpenCV camera at ``eye`` looking at ``target`` (world z up): the toolkit's one look-at
+look_at = look_at_cTw
 
 
 @dataclass
