@@ -191,10 +191,11 @@ def run(args) -> int:
 
     # 4. evaluate
     t0 = _step(4, n_steps, "evaluate against the ground truth (hand-frame and gf alignment)")
+    from hoi_core.data.frames import read_json
     from hoi_core.eval.evaluate import evaluate_paths
     from hoi_core.result import read_result
 
-    joints_gt = np.asarray(json.loads((frame / "annotations.json").read_text())["hand"]["joints3d_world"])
+    joints_gt = np.asarray(read_json(frame / "annotations.json", "annotations")["hand"]["joints3d_world"])
     metrics = {"frame": str(frame), "category": args.category, "checkpoint": str(ckpt),
                "models": est.paths, "rows": []}
     for n in VIEW_COUNTS:

@@ -1,16 +1,17 @@
-"""Read a rendered dataset for training: frames, views, cameras, annotations, wrist-centred crops.
+"""A rendered dataset as objects: frames, views, cameras, annotations, every pass (EXR included).
 
 ::
 
-    ds = Dataset("out/demo")                 # complete frames from index.jsonl
+    ds = Dataset("out/demo")                 # the frames of hoi_core.data.frames.list_frames's rule
     fr = ds.frame(ds.ids[0])                 # or ds[0]; ds.split("train")
     v = fr.views[0]
     v.rgb (H,W,3) uint8, v.mask (H,W) uint8, v.depth (H,W) float32 m, v.normal (H,W,3) float32,
     v.K (3,3), v.cTw (4,4), v.joints2d (21,2)
-    fr.annotations, fr.scene, fr.wTh, fr.wTo, fr.joints3d_world, fr.hand_mesh(), fr.object_mesh()
-    c = wrist_crop(v, out_size=224)          # dict rgb/mask/depth/normal + K adjusted for the crop
+    fr.annotations, fr.scene, fr.wTh, fr.side, fr.wTo, fr.joints3d_world, fr.hand_mesh(), fr.object_mesh()
 
-Layout and conventions: hoi_core/data/format.py and docs/dataset-format.md.
+The object API over the dataset access layer :mod:`hoi_core.data.frames` (its rules for the frame list,
+``wTh`` and the side; path-based loaders the trainers and evaluators use). Layout and conventions:
+hoi_core/data/format.py and docs/dataset-format.md.
 """
 from __future__ import annotations
 
@@ -22,7 +23,7 @@ from functools import cached_property
 import numpy as np
 
 from hoi_core.data import format as fmt
-from hoi_core.data import ply
+from hoi_core.data import frames, ply
 from hoi_core.errors import InputError
 
 
@@ -155,7 +156,18 @@ class Frame:
 
     @property
     def wTh(self) -> np.ndarray:
-        return np.asarray(self.annotations["hand"]["wTh"], dtype=np.float64)
+        """Hand-to-world (4×4), the layer's rule (:func:`hoi_core.data.frames.frame_wTh`):
+        ``annotations.json``'s ``hand.wTh``, else ``scene.json``'s; an InputError when neither has it."""
+        hand = self.annotations.get("hand") if isinstance(self.annotations, dict) else None
+        if isinstance(hand, dict) and "wTh" in hand:
+            return frames.matrix(hand["wTh"], (4, 4), f"{os.path.join(self.dir, fmt.ANNOTATIONS_JSON)}: hand.wTh")
+        return frames.frame_wTh(self.dir)
+
+    @property
+    def side(self) -> str:
+        """``"right"`` or ``"left"`` (:func:`hoi_core.data.frames.frame_side`: ``scene.json``'s
+        ``hand.side``, right when it names none)."""
+        return frames.frame_side(self.dir)
 
     @property
     def wTo(self) -> np.ndarray:
@@ -196,16 +208,26 @@ class Dataset:
         if got != fmt.FORMAT:
             raise InputError(f"{info_path}: format {got!r}, expected {fmt.FORMAT!r}")
         self.version = fmt.check_version(self.info, info_path)
-        # index.jsonl: a line that is not a JSON object with a plain string "id" is skipped and
-        # logged, a repeated id is dropped (format.read_index, the rule every reader follows)
-        ipath = os.path.join(self.root, fmt.INDEX)
-        self.entries = fmt.read_index(ipath) if os.path.isfile(ipath) else []
+        # the layer's rule (hoi_core.data.frames.list_frames): index.jsonl's entries (a line that is
+        # not a JSON object with a plain string "id" is skipped and logged, a repeated id dropped, no
+        # "split" means "train"); without an index, every frame folder, with no split
+        entries = frames.index_entries(self.root)
+        self.has_index = entries is not None
+        if entries is None:
+            entries = ([{"id": p.name} for p in frames.frame_folders(self.root)]
+                       if os.path.isdir(os.path.join(self.root, fmt.FRAMES)) else [])
+        self.entries = entries
 
     @property
     def ids(self) -> list[str]:
         return [e["id"] for e in self.entries]
 
     def split(self, name: str) -> list[str]:
+        """Ids of split ``name`` (``"all"``: every frame); an InputError when the dataset has no index."""
+        if name == "all":
+            return self.ids
+        if not self.has_index:
+            raise InputError(f"split {name}: {os.path.join(self.root, fmt.INDEX)} is missing, so frames have no split")
         return [e["id"] for e in self.entries if fmt.entry_split(e) == name]
 
     def frame(self, frame_id: str) -> Frame:
@@ -220,75 +242,6 @@ class Dataset:
     def __iter__(self):
         for e in self.entries:
             yield self.frame(e["id"])
-
-
-# ------------------------------------------------------------------------------------- crops
-def crop_intrinsics(K, x0: float, y0: float, scale: float) -> np.ndarray:
-    """K of the crop whose top-left corner is at continuous pixel (x0, y0), resized by ``scale``
-    (output pixels per input pixel): u' = (u - x0) * scale."""
-    K = np.asarray(K, dtype=np.float64)
-    S = np.array([[scale, 0, -x0 * scale], [0, scale, -y0 * scale], [0, 0, 1.0]])
-    return S @ K
-
-
-def _sample(img: np.ndarray, xs: np.ndarray, ys: np.ndarray, bilinear: bool, fill=0) -> np.ndarray:
-    """Resample img at continuous coords (pixel centres at +0.5); outside → fill."""
-    H, W = img.shape[:2]
-    X, Y = np.meshgrid(xs, ys)
-    if not bilinear:
-        c, r = np.floor(X).astype(np.int64), np.floor(Y).astype(np.int64)
-        inside = (c >= 0) & (c < W) & (r >= 0) & (r < H)
-        out = img[np.clip(r, 0, H - 1), np.clip(c, 0, W - 1)].copy()
-        out[~inside] = fill
-        return out
-    fx, fy = X - 0.5, Y - 0.5
-    c0, r0 = np.floor(fx).astype(np.int64), np.floor(fy).astype(np.int64)
-    ax, ay = fx - c0, fy - r0
-    acc = 0.0
-    src = img.astype(np.float64)
-    inside = (X >= 0) & (X < W) & (Y >= 0) & (Y < H)
-    for dr, dc, w in ((0, 0, (1 - ay) * (1 - ax)), (0, 1, (1 - ay) * ax), (1, 0, ay * (1 - ax)), (1, 1, ay * ax)):
-        v = src[np.clip(r0 + dr, 0, H - 1), np.clip(c0 + dc, 0, W - 1)]
-        acc = acc + (w[..., None] if src.ndim == 3 else w) * v
-    acc[~inside] = fill
-    return np.clip(np.rint(acc), 0, 255).astype(img.dtype) if img.dtype == np.uint8 else acc.astype(img.dtype)
-
-
-def crop_view(view: View, center_uv, box_size: float, out_size: int = 224,
-              keys=("rgb", "mask", "depth", "normal")) -> dict:
-    """Square crop of side ``box_size`` input pixels centred on ``center_uv`` (continuous pixel
-    coordinates), resized to ``out_size``². RGB is bilinear; mask, depth and normals nearest
-    (labels and metric values are never blended). Outside the image: 0. Returns the arrays plus
-    ``K`` (adjusted), ``cTw``, ``box`` (x0, y0, side), ``joints2d`` in crop pixels."""
-    if box_size <= 0 or out_size < 1:
-        raise InputError(f"crop: box_size must be > 0 and out_size >= 1, got {box_size}, {out_size}")
-    cx, cy = float(center_uv[0]), float(center_uv[1])
-    x0, y0 = cx - box_size / 2.0, cy - box_size / 2.0
-    scale = out_size / float(box_size)
-    coords = (np.arange(out_size) + 0.5) / scale
-    xs, ys = x0 + coords, y0 + coords
-    out = {"K": crop_intrinsics(view.K, x0, y0, scale), "cTw": view.cTw, "box": (x0, y0, float(box_size)),
-           "width": out_size, "height": out_size}
-    for k in keys:
-        out[k] = _sample(getattr(view, k), xs, ys, bilinear=(k == "rgb"))
-    if view.annotation.get("joints2d") is not None:
-        out["joints2d"] = (view.joints2d - [x0, y0]) * scale
-    return out
-
-
-def wrist_crop(view: View, out_size: int = 224, box_m: float = 0.30, keys=("rgb", "mask", "depth", "normal"),
-               wrist_uv=None, wrist_z: float | None = None) -> dict:
-    """A crop centred on the projected wrist (joint 0), as the SVHO paper's inputs: the box side
-    covers ``box_m`` metres at the wrist depth (side_px = fx * box_m / z), so the hand has the same
-    scale in every view. ``wrist_uv``/``wrist_z`` override the annotation (e.g. a detector's)."""
-    if wrist_uv is None:
-        wrist_uv = view.joints2d[0]
-    if wrist_z is None:
-        wrist_z = float(view.annotation["joints_z"][0])
-    if not wrist_z > 0:
-        raise InputError(f"wrist_crop: the wrist is behind the camera (z = {wrist_z}) in view {view.index}")
-    side = float(view.K[0, 0]) * box_m / wrist_z
-    return crop_view(view, wrist_uv, side, out_size, keys)
 
 
 def _apply(T, p):

@@ -191,7 +191,7 @@ def hand_from_fit(fit, side: str) -> HandInput:
 
 def hand_from_annotations(frame, side: str | None = None) -> HandInput:
     """The frame's annotated hand (the "GT θ" protocol)."""
-    from hoi_core.train.datasets import frame_hand, frame_wTh
+    from hoi_core.data.frames import frame_hand, frame_wTh
     h = frame_hand(frame)
     return HandInput(frame_wTh(frame), h["hand_pose"], h["betas"], side or h["side"], "gt", None,
                      h["global_orient"], h["transl"])

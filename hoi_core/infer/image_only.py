@@ -23,7 +23,6 @@ SVHO's protocol); the hand is still the fitted model.
 """
 from __future__ import annotations
 
-import json
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -31,7 +30,7 @@ from pathlib import Path
 import numpy as np
 
 from hoi_core.errors import HoiError, InputError
-from hoi_core.train.datasets import ViewData, load_view, view_names
+from hoi_core.data.frames import ViewData, load_view, view_names
 
 OBJECT_MODES = ("hull", "resolver", "resolver+svho")
 DEFAULT_OBJECT_MODE = "hull"   # chosen by measurement, docs/estimate.md
@@ -330,16 +329,16 @@ def reconstruct_image_only(frame, views: str | None = None, est: Estimator | Non
     from hoi_core.result import Mesh, Result, View
 
     t_all, frame, vdata = begin(frame, views, wrist)
+    if side is None:
+        side = _side_of(frame)      # an input: checked before the models load
     t0 = time.perf_counter()
     if est is None:
         est = Estimator.load(segmenter, keypoints, resolver, svho,
                              need_resolver=object_mode != "hull", need_svho=object_mode == "resolver+svho")
     t_load = time.perf_counter() - t0
-    if side is None:
-        side = _side_of(frame)
     wTh_gt = None
     if wrist == "gt":
-        from hoi_core.train.datasets import frame_wTh
+        from hoi_core.data.frames import frame_wTh
         wTh_gt = frame_wTh(frame)
     p2d = predict_2d(est, vdata)
     r = estimate(est, vdata, p2d, None, side, object_mode, wTh_gt)
@@ -370,17 +369,10 @@ def reconstruct_image_only(frame, views: str | None = None, est: Estimator | Non
 
 
 def _side_of(frame: Path) -> str:
-    """The hand side: ``side.txt``/``scene.json`` when present (a capture may say so), else right."""
-    for name in ("scene.json",):
-        p = frame / name
-        if p.is_file():
-            try:
-                s = json.loads(p.read_text())["hand"].get("side", "right")
-                if s in ("right", "left"):
-                    return s
-            except (OSError, ValueError, KeyError, TypeError, AttributeError):
-                pass
-    return "right"
+    """The hand side (:func:`hoi_core.data.frames.frame_side`: ``scene.json`` when present, else right;
+    a corrupt ``scene.json`` is an InputError naming it)."""
+    from hoi_core.data.frames import frame_side
+    return frame_side(frame)
 
 
 def _versions(v):

@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from hoi_core.errors import InputError
-from hoi_core.train.datasets import ViewData, frame_wTh, load_view, view_names
+from hoi_core.data.frames import ViewData, frame_side, frame_wTh, load_view, view_names
 
 PARTS = ("hand", "object")
 
@@ -175,6 +175,9 @@ def reconstruct_frame(frame, checkpoint, views: str | None = None, fusion: str =
     if not frame.is_dir():
         raise InputError(f"FRAME_DIR {frame}: not a folder")
     names = parse_views(views, frame)
+    # the side rule of hoi_core.data.frames: no scene.json, or no hand.side in it → right;
+    # a corrupt file → InputError naming it (it used to give "right" silently: field report D12)
+    side = frame_side(frame)
     t0 = time.perf_counter()
     if model is None:
         model, meta = SVHO.load(checkpoint)
@@ -204,12 +207,6 @@ def reconstruct_frame(frame, checkpoint, views: str | None = None, fusion: str =
             r1 = reconstruct_from_predictions(model, pred, [i], "mean", res, decode)
             ms = {p: r1["parts"][p]["mesh"] for p in PARTS}
             pv.append(PerView(name, *(Mesh(ms[p].vertices, ms[p].faces) if ms[p].ok else None for p in PARTS)))
-    side = "right"
-    try:
-        import json
-        side = json.loads((frame / "scene.json").read_text())["hand"].get("side", "right")
-    except Exception:  # scene.json is optional for reconstruction; the side defaults to right
-        pass
     timings = {"load_checkpoint_s": t_load, "read_views_s": t_read, **pred.timings, **rec["timings"]}
     timings["total_s"] = time.perf_counter() - t_all
     timings = {k: round(float(v), 4) for k, v in timings.items()}
@@ -220,7 +217,7 @@ def reconstruct_frame(frame, checkpoint, views: str | None = None, fusion: str =
         source[f"{p}_missing"] = r
     result = Result(
         wTh=wTh, hand=meshes["hand"], object=meshes["object"], id=f"{frame.name}-svho-{len(names)}v",
-        side=side if side in ("right", "left") else "right",
+        side=side,
         views=[View(v.name, v.width, v.height, v.K, v.cTw, v.image_path) for v in vdata],
         per_view=pv, source=source, timings=timings, versions=versions())
     return result, rec

@@ -22,7 +22,7 @@ import numpy as np
 
 from hoi_core.errors import InputError
 from hoi_core.train import common
-from hoi_core.train.datasets import PARTS, frames_with_sdf, load_sdf
+from hoi_core.data.frames import PARTS, frames_with_sdf, load_sdf
 
 
 def load_init_ae(path, part: str):

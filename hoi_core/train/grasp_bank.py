@@ -163,7 +163,7 @@ def build_grasp_bank(out, n: int, seed: int = 0, settings: GraspBankSettings | N
 
 
 def read_bank_json(root) -> dict:
-    from hoi_core.train.datasets import _read_json
+    from hoi_core.data.frames import read_json as _read_json
 
     p = Path(root) / BANK_JSON
     doc = _read_json(p, "a grasp bank needs bank.json")

@@ -51,8 +51,8 @@ from pathlib import Path
 import numpy as np
 
 from hoi_core.errors import HoiError, InputError
-from hoi_core.models.checkpoint import atomic_write_text
-from hoi_core.train.datasets import _read_json
+from hoi_core import atomic
+from hoi_core.data.frames import read_json as _read_json
 
 BANK_FORMAT = "hoi-hull-bank"
 BANK_VERSION = 1
@@ -293,19 +293,12 @@ def shard_path(root: Path, k: int) -> Path:
 
 
 def _write_shard(path: Path, samples: list[dict]) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".tmp-{path.stem}-{os.getpid()}.npz")
-    try:
-        with open(tmp, "wb") as fh:
-            np.savez_compressed(
-                fh, x=np.stack([s["x"] for s in samples]), y=np.stack([s["y"] for s in samples]),
-                ids=np.array([s["id"] for s in samples], np.int64),
-                n_views=np.array([s["n_views"] for s in samples], np.int8),
-                source=np.array([s["source"] for s in samples]), template=np.array([s["template"] for s in samples]))
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
+    with atomic.open_write(path, "wb") as fh:
+        np.savez_compressed(
+            fh, x=np.stack([s["x"] for s in samples]), y=np.stack([s["y"] for s in samples]),
+            ids=np.array([s["id"] for s in samples], np.int64),
+            n_views=np.array([s["n_views"] for s in samples], np.int8),
+            source=np.array([s["source"] for s in samples]), template=np.array([s["template"] for s in samples]))
 
 
 def build_hull_bank(out, n: int, seed: int = 0, settings: HullBankSettings | None = None, shard=(0, 1),
@@ -344,7 +337,7 @@ def build_hull_bank(out, n: int, seed: int = 0, settings: HullBankSettings | Non
                              "choose another folder")
         meta["n"] = max(int(old["n"]), int(n))
     if not bj.is_file() or json.loads(bj.read_text()) != meta:
-        atomic_write_text(bj, json.dumps(meta, indent=1) + "\n")
+        atomic.write_text(bj, json.dumps(meta, indent=1) + "\n")
     templates = _Templates(st)
     arrays = builtin_arrays("right")
     n_shards = (int(n) + shard_size - 1) // shard_size

@@ -34,7 +34,7 @@ import numpy as np
 
 from hoi_core.errors import InputError
 from hoi_core.train import common
-from hoi_core.train.datasets import frame_hand, frame_wTh, list_frames, load_view, view_names
+from hoi_core.data.frames import frame_hand, frame_wTh, list_frames, load_view, view_names
 
 
 def pack_samples(frames: list[Path], n: int, quiet: bool = False) -> tuple[np.ndarray, np.ndarray]:

@@ -38,7 +38,9 @@ import numpy as np
 
 from hoi_core.errors import InputError
 from hoi_core.models.checkpoint import atomic_write_text
-from hoi_core.train.datasets import _read_json
+from hoi_core.data import format as fmt
+from hoi_core.data.frames import read_json as _read_json
+from hoi_core.data.frames import sdf_name
 
 BANK_FORMAT = "hoi-sdf-bank"
 BANK_VERSION = 1
@@ -92,16 +94,15 @@ class Template:
 
 def read_templates(datasets, split: str = "train") -> list[Template]:
     """Grasp templates from the ``split`` frames of rendered datasets (annotations + object mesh)."""
-    from hoi_core.data.format import annotations_wTh
-    from hoi_core.train.datasets import list_frames
+    from hoi_core.data.frames import frame_wTh, list_frames
 
     out: list[Template] = []
     for ds in datasets:
         for fr in list_frames(ds, split):
-            ann_p = fr / "annotations.json"
+            ann_p = fr / fmt.ANNOTATIONS_JSON
             ann = _read_json(ann_p, "template frames need annotations.json")
+            wTh = frame_wTh(fr)
             try:
-                wTh = np.asarray(annotations_wTh(ann, str(ann_p)), dtype=np.float64)
                 wTo = np.asarray(ann["object"]["wTo"], dtype=np.float64)
                 pose = np.asarray(ann["hand"]["hand_pose"], dtype=np.float64).reshape(45)
             except (json.JSONDecodeError, KeyError, TypeError, ValueError) as e:
@@ -118,12 +119,12 @@ def read_templates(datasets, split: str = "train") -> list[Template]:
 
 
 def _object_center(frame: Path, hTw: np.ndarray) -> np.ndarray:
-    import trimesh
+    from hoi_core.data.frames import load_mesh, mesh_path
 
-    p = frame / "meshes" / "object.ply"
+    p = mesh_path(frame, "object")
     if not p.is_file():
         raise InputError(f"{p}: missing (template frames need their object mesh)")
-    v = np.asarray(trimesh.load(p, force="mesh", process=False).vertices, dtype=np.float64)
+    v = load_mesh(frame, "object")[0]
     v = v @ hTw[:3, :3].T + hTw[:3, 3]
     return 0.5 * (v.min(0) + v.max(0))
 
@@ -204,9 +205,9 @@ def make_sample(i: int, seed: int, st: BankSettings, templates: list[Template], 
 def write_index(root: Path) -> int:
     """Rewrite ``index.jsonl`` from the finished samples (every one in split ``train``)."""
     res = json.loads((root / BANK_JSON).read_text())["res"]
-    ids = sorted(d.name for d in (root / "frames").iterdir()
-                 if d.is_dir() and not d.name.startswith(".") and (d / f"sdf_{res}.npz").is_file())
-    atomic_write_text(root / "index.jsonl", "".join(json.dumps({"id": i, "split": "train"}) + "\n" for i in ids))
+    ids = sorted(d.name for d in (root / fmt.FRAMES).iterdir()
+                 if d.is_dir() and not d.name.startswith(".") and (d / sdf_name(res)).is_file())
+    atomic_write_text(root / fmt.INDEX, "".join(json.dumps({"id": i, "split": "train"}) + "\n" for i in ids))
     return len(ids)
 
 
@@ -223,7 +224,7 @@ def check_count_and_shard(n: int, shard) -> tuple[int, int]:
 def build_bank(out, n: int, seed: int = 0, settings: BankSettings | None = None, shard=(0, 1),
                progress: bool = True) -> dict:
     """Write (or resume) a bank of ``n`` samples; returns {"n", "written", "skipped", "failed"}."""
-    from hoi_core.geometry.dataset_sdf import write_sdf_npz
+    from hoi_core.data.sdf import write_sdf_npz
     from hoi_core.geometry.grid import DEFAULT_TRUNC, hand_grid
     from hoi_core.geometry.sdf import mesh_to_tsdf
     from hoi_core.hand.numpy_hand import builtin_arrays
@@ -232,7 +233,7 @@ def build_bank(out, n: int, seed: int = 0, settings: BankSettings | None = None,
     k, m = check_count_and_shard(n, shard)
     root = Path(out)
     root.mkdir(parents=True, exist_ok=True)
-    (root / "frames").mkdir(exist_ok=True)
+    (root / fmt.FRAMES).mkdir(exist_ok=True)
     meta = {"format": BANK_FORMAT, "version": BANK_VERSION, "seed": int(seed), "n": int(n),
             **{k_: (list(v) if isinstance(v, tuple) else v) for k_, v in asdict(st).items()}}
     meta["templates"] = [str(Path(t).resolve()) for t in st.templates]
@@ -249,7 +250,7 @@ def build_bank(out, n: int, seed: int = 0, settings: BankSettings | None = None,
     templates = read_templates(st.templates, st.template_split)
     arrays = builtin_arrays("right")
     grid = hand_grid(st.res)
-    todo = [i for i in range(k, n, m) if not (root / "frames" / f"{i:06d}" / f"sdf_{st.res}.npz").is_file()]
+    todo = [i for i in range(k, n, m) if not (root / fmt.FRAMES / f"{i:06d}" / sdf_name(st.res)).is_file()]
     rep = {"n": n, "written": 0, "skipped": len(range(k, n, m)) - len(todo), "failed": []}
     it = todo
     if progress:
@@ -259,10 +260,10 @@ def build_bank(out, n: int, seed: int = 0, settings: BankSettings | None = None,
         try:
             s = make_sample(i, seed, st, templates, arrays)
             grids = {part: mesh_to_tsdf(s[part][0], s[part][1], grid, DEFAULT_TRUNC) for part in ("hand", "object")}
-            d = root / "frames" / s["info"]["id"]
+            d = root / fmt.FRAMES / s["info"]["id"]
             d.mkdir(exist_ok=True)
             atomic_write_text(d / "sample.json", json.dumps(s["info"]) + "\n")
-            write_sdf_npz(d / f"sdf_{st.res}.npz", grids["hand"], grids["object"], grid, DEFAULT_TRUNC)
+            write_sdf_npz(d / sdf_name(st.res), grids["hand"], grids["object"], grid, DEFAULT_TRUNC)
             rep["written"] += 1
         except (InputError, RuntimeError, ValueError) as e:
             rep["failed"].append((f"{i:06d}", str(e)))

@@ -25,7 +25,7 @@ import numpy as np
 
 from hoi_core.errors import InputError
 from hoi_core.train import common
-from hoi_core.train.datasets import frame_wTh, frames_with_sdf, load_sdf, load_view, view_names
+from hoi_core.data.frames import frame_wTh, frames_with_sdf, load_sdf, load_view, view_names
 
 
 def load_ae_for_svho(path):

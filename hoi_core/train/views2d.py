@@ -23,7 +23,7 @@ from hoi_core.data import format as fmt
 from hoi_core.errors import InputError
 from hoi_core.train.common import MODEL, STATE, Progress, load_train_state, prepare_run, resolve_device, \
     save_train_state
-from hoi_core.train.datasets import _read_json, _read_png, list_frames, view_names
+from hoi_core.data.frames import read_json as _read_json, read_png as _read_png, list_frames, view_names
 
 
 class ViewBank:
@@ -402,7 +402,7 @@ def eval_views2d(datasets, segmenter, keypoints, out=None, split="test", max_fra
            "kp_all_in_image_px": {"median": float(np.median(ea)) if len(ea) else None,
                                   "mean": float(ea.mean()) if len(ea) else None, "n": int(len(ea))}}
     if out is not None:
-        from hoi_core.models.checkpoint import atomic_write_text
+        from hoi_core.atomic import write_text as atomic_write_text
         atomic_write_text(Path(out) / "views2d.json", json.dumps(res, indent=1))
     if not quiet:
         print(json.dumps(res, indent=1))

@@ -1,11 +1,11 @@
-"""hoi_core.data.reader: frames, views, meshes, wrist-centred crops with adjusted intrinsics."""
+"""hoi_core.data.reader and hoi_core.data.frames: frames, views, meshes, the frame-list, wTh and side rules."""
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
 from hoi_core.data import format as fmt
-from hoi_core.data.reader import Dataset, crop_view, wrist_crop
+from hoi_core.data.reader import Dataset
 from hoi_core.errors import InputError
 
 
@@ -43,40 +43,6 @@ def test_meshes_in_world_and_hand_frame(dataset_dir):
     assert ov.shape[1] == 3
 
 
-def test_integer_crop_at_scale_one_is_a_plain_slice(dataset_dir):
-    v = Dataset(dataset_dir)[0].views[0]
-    c = crop_view(v, center_uv=(30.0, 20.0), box_size=16, out_size=16)
-    assert np.array_equal(c["mask"], v.mask[12:28, 22:38])
-    assert np.array_equal(c["rgb"], v.rgb[12:28, 22:38])
-    assert np.array_equal(c["depth"], v.depth[12:28, 22:38])
-    K = c["K"]
-    assert K[0, 2] == pytest.approx(v.K[0, 2] - 22) and K[1, 2] == pytest.approx(v.K[1, 2] - 12)
-
-
-def test_wrist_crop_adjusts_intrinsics_consistently(dataset_dir):
-    fr = Dataset(dataset_dir)[0]
-    for v in fr.views:
-        c = wrist_crop(v, out_size=96, box_m=0.3)
-        # the wrist lands in the crop centre and every joint projects through the new K
-        assert np.allclose(c["joints2d"][0], [48, 48], atol=1e-6)
-        assert np.allclose(_project(c["K"], c["cTw"], fr.joints3d_world), c["joints2d"], atol=1e-6)
-        # the box covers 0.3 m at the wrist depth
-        side = c["box"][2]
-        assert side == pytest.approx(v.K[0, 0] * 0.3 / v.annotation["joints_z"][0])
-        assert c["rgb"].shape == (96, 96, 3) and c["mask"].shape == (96, 96)
-        # nearest resampling: each crop pixel holds the label of the source pixel under its centre
-        ii, jj = np.meshgrid(np.arange(96), np.arange(96), indexing="ij")
-        x = c["box"][0] + (jj + 0.5) * side / 96
-        y = c["box"][1] + (ii + 0.5) * side / 96
-        inside = (x >= 0) & (x < v.size[0]) & (y >= 0) & (y < v.size[1])
-        src = v.mask[np.floor(y[inside]).astype(int), np.floor(x[inside]).astype(int)]
-        assert np.array_equal(c["mask"][inside], src)
-        assert (c["mask"][~inside] == 0).all()
-
-
 def test_reader_errors_name_the_file(tmp_path):
     with pytest.raises(InputError, match="not a dataset"):
         Dataset(tmp_path)
-    v = None
-    with pytest.raises(InputError, match="box_size"):
-        crop_view(v, (0, 0), 0)
