@@ -20,12 +20,12 @@ The trainer packs every frame's samples into one in-memory array once, so no fil
 """
 from __future__ import annotations
 
-import os
 import zlib
 from pathlib import Path
 
 import numpy as np
 
+from hoi_core import atomic
 from hoi_core.errors import InputError
 
 SAMPLES_VERSION = 1
@@ -86,16 +86,10 @@ def write_frame_samples(frame_dir, n: int = DEFAULT_N, near_frac: float = DEFAUL
     v, f = object_mesh_h(frame_dir)
     s = sample_mesh(v, f, n, near_frac, band, frame_seed(frame_dir.name, seed))
     target = frame_dir / samples_filename(n)
-    tmp = target.with_name(f"{TEMP_PREFIX}{target.stem}-{os.getpid()}.npz")
-    try:
-        with open(tmp, "wb") as fh:
-            np.savez(fh, points=s["points"], sdf=s["sdf"], n_near=np.int64(s["n_near"]), band=np.float64(band),
-                     near_frac=np.float64(near_frac), seed=np.int64(seed), frame=np.str_("h"),
-                     version=np.int32(SAMPLES_VERSION))
-        os.replace(tmp, target)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
+    with atomic.open_write(target, "wb") as fh:
+        np.savez(fh, points=s["points"], sdf=s["sdf"], n_near=np.int64(s["n_near"]), band=np.float64(band),
+                 near_frac=np.float64(near_frac), seed=np.int64(seed), frame=np.str_("h"),
+                 version=np.int32(SAMPLES_VERSION))
     return target
 
 

@@ -11,11 +11,11 @@ by libigl's edge collapse to ~3k vertices. It is closed, manifold and consistent
 from __future__ import annotations
 
 import argparse
-import os
 from pathlib import Path
 
 import numpy as np
 
+from hoi_core import atomic
 from hoi_core.hand import skeleton
 
 DATA = Path(__file__).with_name("data") / "builtin_right.npz"
@@ -65,10 +65,8 @@ def _merge(v, f, tol=1e-9):
 
 def write(path: Path = DATA) -> Path:
     V, F = generate()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp.npz")
-    np.savez_compressed(tmp, vertices=V.astype(np.float32), faces=F.astype(np.int32))
-    os.replace(tmp, path)
+    with atomic.open_write(path, "wb") as fh:
+        np.savez_compressed(fh, vertices=V.astype(np.float32), faces=F.astype(np.int32))
     return path
 
 

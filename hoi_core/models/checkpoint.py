@@ -9,13 +9,14 @@ Metadata key ``hoi`` is a JSON object::
 checkpoint also embeds its two autoencoders under tensor prefixes ``ae_hand.`` / ``ae_object.`` with
 their configs in ``info["ae_hand"]`` / ``info["ae_object"]``, so one file reconstructs end to end.
 
-Writes go to a temporary file in the same folder and are moved into place with ``os.replace``.
+Writes go through :mod:`hoi_core.atomic` (a temporary file in the same folder, moved into place).
 """
 from __future__ import annotations
 
 import json
 from pathlib import Path
 
+from hoi_core import atomic
 from hoi_core.errors import InputError
 
 FORMAT = "hoi-checkpoint"
@@ -23,19 +24,15 @@ VERSION = 1
 
 
 def atomic_save_tensors(tensors: dict, path, metadata: dict | None = None) -> None:
-    """Write a safetensors file atomically (temp file in the same folder, then ``os.replace``)."""
+    """Write a safetensors file atomically (:func:`hoi_core.atomic.write_with`)."""
     from safetensors.torch import save_file
-
-    from hoi_core import atomic
 
     clean = {k: v.detach().contiguous().cpu() for k, v in tensors.items()}
     atomic.write_with(path, lambda tmp: save_file(clean, tmp, metadata=metadata))
 
 
-def atomic_write_text(path, text: str) -> None:
-    from hoi_core import atomic
-
-    atomic.write_text(path, text)
+#: Old name of :func:`hoi_core.atomic.write_text`, kept for old imports; new code uses hoi_core.atomic.
+atomic_write_text = atomic.write_text
 
 
 def save_checkpoint(path, kind: str, config: dict, tensors: dict, info: dict | None = None) -> None:

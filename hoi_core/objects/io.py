@@ -14,7 +14,7 @@ same field (:func:`voxel_remesh`); :func:`rebuild_closed` tries the routes in tu
 InputError naming each failure when none works.
 
 Errors are :class:`hoi_core.errors.InputError` naming the file; nothing is written on failure (the
-save functions write a temporary file in the target folder and ``os.replace`` it into place).
+save functions write a temporary file in the target folder and move it into place: :mod:`hoi_core.atomic`).
 """
 from __future__ import annotations
 
@@ -23,6 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
+from hoi_core import atomic
 from hoi_core.errors import InputError
 from hoi_core.objects import ObjectMesh
 
@@ -467,23 +468,14 @@ def load_mesh(path: str | os.PathLike, *, units: str = "m", center: str | None =
 # ----------------------------------------------------------------------------------------------
 # writing (atomic)
 # ----------------------------------------------------------------------------------------------
-def _atomic_write(path: str | os.PathLike, write_fn) -> None:
-    from hoi_core import atomic
-
-    atomic.write_with(path, write_fn, fsync=False)
-
-
 def save_npz(vertices: np.ndarray, faces: np.ndarray, path, uv: np.ndarray | None = None) -> None:
     """Mesh .npz per the SceneSpec contract: ``vertices`` (N,3) float32, ``faces`` (F,3) int32."""
     arrays = {"vertices": np.asarray(vertices, np.float32), "faces": np.asarray(faces, np.int32)}
     if uv is not None:
         arrays["uv"] = np.asarray(uv, np.float32)
 
-    def w(tmp):
-        with open(tmp, "wb") as fh:
-            np.savez_compressed(fh, **arrays)
-
-    _atomic_write(path, w)
+    with atomic.open_write(path, "wb", fsync=False) as fh:
+        np.savez_compressed(fh, **arrays)
 
 
 def save_ply(vertices: np.ndarray, faces: np.ndarray, path) -> None:
@@ -499,26 +491,12 @@ def save_ply(vertices: np.ndarray, faces: np.ndarray, path) -> None:
     frec["n"] = 3
     frec["i"] = f
 
-    def w(tmp):
-        with open(tmp, "wb") as fh:
-            fh.write(header)
-            fh.write(v.tobytes())
-            fh.write(frec.tobytes())
-
-    _atomic_write(path, w)
+    atomic.write_bytes(path, header + v.tobytes() + frec.tobytes(), fsync=False)
 
 
 def save_json(data, path) -> None:
-    """JSON file written atomically."""
-    import json
-
-    text = json.dumps(data, indent=1)
-
-    def w(tmp):
-        with open(tmp, "w") as fh:
-            fh.write(text)
-
-    _atomic_write(path, w)
+    """JSON file written atomically (indent 1, no final newline)."""
+    atomic.write_json(path, data, indent=1, newline=False, fsync=False)
 
 
 def save_object(obj: ObjectMesh, stem) -> dict[str, str]:

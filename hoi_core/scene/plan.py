@@ -98,10 +98,6 @@ def shard_frames(n_frames: int, shard) -> list[int]:
     return [k for k in range(n_frames) if k % n == i]
 
 
-def _atomic_write_text(path: str, text: str) -> None:
-    S._atomic_write(path, text.encode("utf-8"))
-
-
 class _Lock:
     """An exclusive advisory lock on ``path`` (shards updating plan.json); a no-op without fcntl."""
 
@@ -139,7 +135,7 @@ def _install_job(job_path: str, out_dir: str) -> None:
             raise InputError(f"{out_dir}: already holds a different job (job.toml differs from "
                              f"{job_path}); use a new --out folder or the same job file")
         return
-    S._atomic_write(dst, data)
+    atomic.write_bytes(dst, data)
 
 
 def frame_is_planned(out_dir: str, fid: str) -> bool:
@@ -195,19 +191,11 @@ def plan_frame(job, i: int, out_dir: str, library=None) -> dict:
     fid = job.frame_id(i)
     split = job.frame_split(i)
     plan_root = os.path.join(out_dir, "plan")
-    os.makedirs(plan_root, exist_ok=True)
-    tmp = atomic.temp_dir(plan_root, prefix=f".{fid}.tmp-")
-    try:
+    # an existing folder is a broken leftover (frame_is_planned said no): replace it
+    with atomic.atomic_dir(os.path.join(plan_root, fid), existing="replace", prefix=f".{fid}.tmp-") as tmp:
         spec = compose_scene(job.frame_seed(i), job.frame_settings(split), out_dir=tmp,
                              scene_id=fid, split=split, library=library)
         export_textures(spec, os.path.join(out_dir, "textures"))
-        dst = os.path.join(plan_root, fid)
-        if os.path.isdir(dst):  # a broken leftover (frame_is_planned said no): replace it
-            shutil.rmtree(dst)
-        os.replace(tmp, dst)
-    finally:
-        if os.path.isdir(tmp):
-            shutil.rmtree(tmp, ignore_errors=True)
     return spec
 
 
@@ -238,7 +226,7 @@ def write_plan_doc(out_dir: str, name: str, seed: int, n_frames: int, frames) ->
     with _Lock(os.path.join(out_dir, ".plan.lock")):
         doc = {"format": PLAN_FORMAT, "version": PLAN_VERSION, "job": name, "seed": seed,
                "n_frames": n_frames, "frames": frames}
-        _atomic_write_text(os.path.join(out_dir, "plan.json"), json.dumps(doc, indent=1) + "\n")
+        atomic.write_text(os.path.join(out_dir, "plan.json"), json.dumps(doc, indent=1) + "\n")
     return doc
 
 
