@@ -66,8 +66,9 @@ def synthesised_poses(categories, per_category, n_candidates, iters, seed, min_c
             pts, _ = trimesh.sample.sample_surface_even(trimesh.Trimesh(ov, of, process=False), 1500,
                                                         seed=int(rng.integers(2**31)))
             sup = np.array([1.0 if f == "support" else 0.0 for f in fam])
-            go, tr, hp = optimise(sdf, sub_model, sub_zones, go, tr, hp, be, iters=iters, side="right",
-                                  proxy=proxy, obj_points=pts, support=sup)
+            res = optimise(sdf, sub_model, sub_zones, go, tr, hp, be, iters=iters, side="right",
+                           proxy=proxy, obj_points=pts, support=sup)
+            go, tr, hp = res.global_orient, res.transl, res.hand_pose
             with torch.no_grad():
                 V = model(global_orient=torch.tensor(go, dtype=torch.float32),
                           hand_pose=torch.tensor(hp, dtype=torch.float32),

@@ -3,7 +3,7 @@
 Output folder (written to a temporary sibling folder first, then moved into place)::
 
     DIR/object.ply, object.npz          the object (frame o, metres; repaired/normalised as asked)
-    DIR/grasps.json                     summary: per grasp rank, quality, file names; settings
+    DIR/grasps.json                     summary: per grasp rank, quality, wall times (timings), file names; settings
     DIR/grasp_00/hand.ply, hand.npz     the posed hand in the object frame o
     DIR/grasp_00/params.json            hand parameters (global_orient, hand_pose, betas, transl, oTh)
     DIR/grasp_00/quality.json           quality figures (mm, cm³, cm; see hoi_core.grasp.quality)
@@ -127,7 +127,7 @@ def run(args) -> int:
             io.save_json(g.params(), os.path.join(gd, "params.json"))
             io.save_json(g.quality, os.path.join(gd, "quality.json"))
             summary["grasps"].append({"rank": g.rank, "folder": os.path.basename(gd), "init": g.init,
-                                      "quality": g.quality})
+                                      "quality": g.quality, "timings": g.timings})
         io.save_json(summary, os.path.join(d, "grasps.json"))
 
     _write_all(args.out, write)

@@ -28,7 +28,8 @@ from hoi_core.hand import skeleton
 CONTACT_THRESHOLD = 0.002  # metres
 REGIONS = ("palm", "thumb", "index", "middle", "ring", "pinky")
 
-#: Goals (issue 4): a grasp passes when all of these hold.
+#: The quality goals: a grasp passes (:func:`passes`) when all of these hold: penetration depth,
+#: contact regions, distance to the surface and, when simulated, the object's displacement.
 GOALS = {"max_penetration_mm": 2.0, "n_contact_regions": 3, "min_distance_mm": 5.0,
          "sim_displacement_cm": 2.0}
 
@@ -122,12 +123,16 @@ def static_quality(hand_v: np.ndarray, hand_f: np.ndarray, labels: np.ndarray, o
     return q
 
 
-def passes(q: dict, with_sim: bool = True) -> bool:
-    ok = (q["max_penetration_mm"] <= GOALS["max_penetration_mm"]
-          and q["n_contact_regions"] >= GOALS["n_contact_regions"]
-          and q["min_distance_mm"] <= GOALS["min_distance_mm"])
+def passes(q: dict, with_sim: bool = True, goals: dict | None = None) -> bool:
+    """Whether quality ``q`` meets ``goals`` (default :data:`GOALS`; a dict with the same keys,
+    ``sim_displacement_cm`` needed only when ``with_sim`` and ``q`` has a simulation figure):
+    penetration and distance at most, contact regions at least, simulation displacement at most."""
+    goals = GOALS if goals is None else goals
+    ok = (q["max_penetration_mm"] <= goals["max_penetration_mm"]
+          and q["n_contact_regions"] >= goals["n_contact_regions"]
+          and q["min_distance_mm"] <= goals["min_distance_mm"])
     if with_sim and "sim_displacement_cm" in q:
-        ok = ok and q["sim_displacement_cm"] <= GOALS["sim_displacement_cm"]
+        ok = ok and q["sim_displacement_cm"] <= goals["sim_displacement_cm"]
     return bool(ok)
 
 

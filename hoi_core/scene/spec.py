@@ -33,18 +33,23 @@ indices out of range, and :func:`mesh_problems` lists what is wrong with a file.
 
 ``validate(d)`` returns a normalised copy (plain lists, floats) or raises :class:`SpecError`
 naming the field path (``cameras[3].K``). ``load``/``save`` wrap it; ``save`` is atomic.
+The mesh codec lives in :mod:`hoi_core.scene.npz`, the small geometry and :func:`example_spec` in
+:mod:`hoi_core.scene.primitives` (both standard library only, re-exported here).
 Full reference: docs/scene-spec.md.
 """
 from __future__ import annotations
 
-import io
 import json
 import math
 import os
-import struct
-import zipfile
 
 from hoi_core.errors import InputError
+# the mesh .npz codec and the stdlib geometry live in their own modules (re-exported here)
+from hoi_core.scene.npz import (_DTYPES, _bad_rows, _flat, _npy_bytes, _parse_npy,  # noqa: F401
+                                _read_npz_arrays, _shape2, _value_problems, _values, mesh_problems,
+                                read_mesh_npz, write_mesh_npz)
+from hoi_core.scene.primitives import (_cross, _det3, _sub, _unit, box, default_material,  # noqa: F401
+                                       example_spec, icosphere, intrinsics, look_at_cTw, translation)
 
 VERSION = 1
 
@@ -411,364 +416,16 @@ def save(spec: dict, path) -> dict:
     path = os.fspath(path)
     spec = validate(spec)
     text = json.dumps(spec, indent=1, sort_keys=True, allow_nan=False) + "\n"
-    _atomic_write(path, text.encode("utf-8"))
+    atomic_write(path, text.encode("utf-8"))
     return spec
 
 
-def _atomic_write(path: str, data: bytes) -> None:
+def atomic_write(path: str, data: bytes) -> None:
+    """Write ``data`` to ``path`` atomically (:func:`hoi_core.atomic.write_bytes`: a temporary
+    file in the same folder, then a rename; the temporary file is removed on failure)."""
     from hoi_core import atomic
 
     atomic.write_bytes(path, data)
 
 
-# --------------------------------------------------------------------------------------------
-# .npz meshes with the standard library (format: NumPy .npy v1.0 members in a zip)
-
-_DTYPES = {"<f4": ("f", 4), "<i4": ("i", 4), "<f8": ("d", 8), "<i8": ("q", 8)}
-
-
-def _npy_bytes(rows, dtype: str) -> bytes:
-    """.npy v1.0 bytes of a 2-D array given as a list of rows or as a numpy array (used through
-    its own methods, so this module never imports numpy)."""
-    code, _ = _DTYPES[dtype]
-    if hasattr(rows, "astype") and hasattr(rows, "tobytes"):
-        shape = tuple(int(n) for n in rows.shape)
-        body = rows.astype(dtype).tobytes(order="C")
-    else:
-        rows = [list(r) for r in rows]
-        shape = (len(rows), len(rows[0]) if rows else 0)
-        flat = [v for r in rows for v in r]
-        body = struct.pack("<%d%s" % (len(flat), code), *flat)
-    header = "{'descr': '%s', 'fortran_order': False, 'shape': (%d, %d), }" % (dtype, shape[0], shape[1])
-    pad = 63 - (10 + len(header)) % 64
-    header = header + " " * pad + "\n"
-    return b"\x93NUMPY\x01\x00" + struct.pack("<H", len(header)) + header.encode("latin1") + body
-
-
-def _shape2(a, name: str, cols: int, path) -> tuple[int, int]:
-    if hasattr(a, "shape"):
-        shp = tuple(int(n) for n in a.shape)
-    else:
-        if not isinstance(a, (list, tuple)) or any(not isinstance(r, (list, tuple)) for r in a):
-            raise InputError(f"{path}: {name} must be a ({'N' if cols != 3 else 'N'},{cols}) array")
-        shp = (len(a), cols if all(len(r) == cols for r in a) else -1)
-    if len(shp) != 2 or shp[1] != cols or shp[0] == 0:
-        raise InputError(f"{path}: {name} must be a non-empty (N,{cols}) array, got shape {shp}")
-    return shp
-
-
-def _flat(a):
-    if hasattr(a, "ravel"):
-        return a.ravel().tolist()
-    return [v for r in a for v in r]
-
-
-def write_mesh_npz(path, vertices, faces, uv=None) -> None:
-    """Write a mesh .npz (``vertices`` float32 (N,3), ``faces`` int32 (F,3), optional ``uv``
-    float32 (N,2)) atomically. Accepts lists of rows or numpy arrays. The bytes depend only on
-    the arrays (fixed zip timestamps), so the same mesh always gives the same file."""
-    nv, _ = _shape2(vertices, "vertices", 3, path)
-    _shape2(faces, "faces", 3, path)
-    if any(not math.isfinite(c) for c in _flat(vertices)):
-        raise InputError(f"{path}: vertices contain NaN or infinity")
-    fl = _flat(faces)
-    if min(fl) < 0 or max(fl) >= nv:
-        raise InputError(f"{path}: face index out of range [0, {nv})")
-    members = {"vertices": _npy_bytes(vertices, "<f4"), "faces": _npy_bytes(faces, "<i4")}
-    if uv is not None:
-        nu, _ = _shape2(uv, "uv", 2, path)
-        if nu != nv:
-            raise InputError(f"{path}: uv must be (N,2) with N = {nv}, got {nu} rows")
-        if any(not math.isfinite(c) for c in _flat(uv)):
-            raise InputError(f"{path}: uv contain NaN or infinity")
-        members["uv"] = _npy_bytes(uv, "<f4")
-    buf = io.BytesIO()
-    with zipfile.ZipFile(buf, "w", zipfile.ZIP_DEFLATED) as z:
-        for k, v in members.items():
-            info = zipfile.ZipInfo(k + ".npy", date_time=(1980, 1, 1, 0, 0, 0))
-            info.compress_type = zipfile.ZIP_DEFLATED
-            z.writestr(info, v)
-    _atomic_write(os.fspath(path), buf.getvalue())
-
-
-def _parse_npy(data: bytes, name: str, header_only: bool):
-    """(descr, shape, data bytes or None) of a .npy member."""
-    if data[:6] != b"\x93NUMPY":
-        raise ValueError(f"{name}: not a .npy member")
-    major = data[6]
-    if major == 1:
-        hlen = struct.unpack("<H", data[8:10])[0]
-        start = 10
-    else:
-        hlen = struct.unpack("<I", data[8:12])[0]
-        start = 12
-    import ast
-    try:
-        header = ast.literal_eval(data[start:start + hlen].decode("latin1"))
-        descr, shape = header["descr"], tuple(header["shape"])
-    except (ValueError, SyntaxError, TypeError, KeyError, MemoryError, RecursionError):
-        raise ValueError(f"{name}: unreadable .npy header") from None
-    if header.get("fortran_order"):
-        raise ValueError(f"{name}: Fortran-ordered arrays are not supported")
-    if descr not in _DTYPES or len(shape) != 2:
-        raise ValueError(f"{name}: expected a 2-D {'/'.join(_DTYPES)} array, got {descr} {shape}")
-    if header_only:
-        return descr, shape, None
-    size = _DTYPES[descr][1]
-    count = shape[0] * shape[1]
-    body = data[start + hlen:start + hlen + count * size]
-    if len(body) != count * size:
-        raise ValueError(f"{name}: truncated data")
-    return descr, shape, body
-
-
-def _values(descr: str, body: bytes) -> tuple:
-    code, size = _DTYPES[descr]
-    return struct.unpack("<%d%s" % (len(body) // size, code), body)
-
-
-def _bad_rows(descr: str, shape, body: bytes, lo=None, hi=None):
-    """(rows holding a NaN/infinity or a value outside [lo, hi), min, max) of an array; numpy when
-    importable (fast), else the standard library."""
-    try:
-        import numpy as np
-    except ImportError:
-        np = None
-    if np is not None:
-        a = np.frombuffer(body, dtype=descr).reshape(shape)
-        ok = np.isfinite(a) if lo is None else (a >= lo) & (a < hi)
-        return int((~ok.all(1)).sum()), (a.min().item() if a.size else 0), (a.max().item() if a.size else 0)
-    flat, cols = _values(descr, body), shape[1]
-    if lo is None:
-        try:
-            if math.isfinite(math.fsum(flat)):  # the sum of finite values is finite
-                return 0, None, None
-        except (OverflowError, ValueError):  # inf - inf, or too large a sum
-            pass
-        return len({i // cols for i, x in enumerate(flat) if not math.isfinite(x)}), None, None
-    mn, mx = (min(flat), max(flat)) if flat else (0, 0)
-    if lo <= mn and mx < hi:
-        return 0, mn, mx
-    return len({i // cols for i, x in enumerate(flat) if not lo <= x < hi}), mn, mx
-
-
-def _value_problems(arrays: dict) -> list[str]:
-    """What is wrong with the values of a mesh's arrays ({name: (descr, shape, bytes)}): NaN or
-    infinite coordinates, non-integer faces, face indices outside [0, N)."""
-    out = []
-    vd, (nv, _c), vb = arrays["vertices"]
-    bad = _bad_rows(vd, (nv, 3), vb)[0]
-    if bad:
-        out.append(f"{bad} of {nv} vertices have NaN or infinite coordinates")
-    fd, (nf, _c), fb = arrays["faces"]
-    if fd[1] != "i":
-        out.append(f"faces must be integers, got {fd}")
-    else:
-        bad, lo, hi = _bad_rows(fd, (nf, 3), fb, 0, nv)
-        if bad:
-            out.append(f"{bad} of {nf} faces have vertex indices out of range [0, {nv}) (min {lo}, max {hi})")
-    if "uv" in arrays:
-        ud, shp, ub = arrays["uv"]
-        bad = _bad_rows(ud, shp, ub)[0]
-        if bad:
-            out.append(f"{bad} of {shp[0]} uv rows have NaN or infinite values")
-    return out
-
-
-def _read_npz_arrays(path, header_only: bool) -> dict:
-    with zipfile.ZipFile(os.fspath(path)) as z:
-        names = set(z.namelist())
-        out = {}
-        for k in ("vertices", "faces", "uv"):
-            if k + ".npy" not in names:
-                if k == "uv":
-                    continue
-                raise ValueError(f"missing array {k!r}")
-            out[k] = _parse_npy(z.read(k + ".npy"), k, header_only)
-    shp = {k: v[1] for k, v in out.items()}
-    if shp["vertices"][1] != 3 or shp["faces"][1] != 3 or shp["vertices"][0] == 0 or shp["faces"][0] == 0:
-        raise ValueError(f"vertices must be (N,3), faces (F,3), both non-empty; got {shp['vertices']}, {shp['faces']}")
-    if "uv" in shp and shp["uv"] != (shp["vertices"][0], 2):
-        raise ValueError(f"uv must be ({shp['vertices'][0]}, 2), got {shp['uv']}")
-    return out
-
-
-def mesh_problems(path) -> list[str]:
-    """Everything wrong with the mesh .npz at ``path`` (empty list: a valid mesh): unreadable file,
-    missing arrays, shapes, NaN/infinite values, non-integer or out-of-range face indices."""
-    try:
-        arrays = _read_npz_arrays(path, header_only=False)
-    except (ValueError, OSError, zipfile.BadZipFile, KeyError, EOFError, NotImplementedError) as e:
-        return [str(e) or type(e).__name__]
-    return _value_problems(arrays)
-
-
-def read_mesh_npz(path, header_only: bool = False) -> dict:
-    """Read a mesh .npz with the standard library: dict of lists of rows (or shapes when
-    ``header_only``). Raises ValueError when the file is not a valid mesh (shapes; and, unless
-    ``header_only``, NaN/infinite values or face indices out of range)."""
-    arrays = _read_npz_arrays(path, header_only)
-    if header_only:
-        return {k: shape for k, (_d, shape, _f) in arrays.items()}
-    problems = _value_problems(arrays)
-    if problems:
-        raise ValueError("; ".join(problems))
-    out = {}
-    for k, (descr, (n, c), body) in arrays.items():
-        flat = _values(descr, body)
-        out[k] = [list(flat[i * c:(i + 1) * c]) for i in range(n)]
-    return out
-
-
-# --------------------------------------------------------------------------------------------
-# small standard-library geometry used by the example spec (and handy inside Blender)
-
-def _det3(r) -> float:
-    return (r[0][0] * (r[1][1] * r[2][2] - r[1][2] * r[2][1])
-            - r[0][1] * (r[1][0] * r[2][2] - r[1][2] * r[2][0])
-            + r[0][2] * (r[1][0] * r[2][1] - r[1][1] * r[2][0]))
-
-
-def _sub(a, b):
-    return [a[0] - b[0], a[1] - b[1], a[2] - b[2]]
-
-
-def _cross(a, b):
-    return [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
-
-
-def _unit(a):
-    n = math.sqrt(sum(c * c for c in a))
-    if n < 1e-12:
-        raise ValueError("zero-length vector")
-    return [c / n for c in a]
-
-
-def look_at_cTw(eye, target, up=(0.0, 0.0, 1.0)) -> list[list[float]]:
-    """OpenCV world->camera transform of a camera at ``eye`` looking at ``target`` (z forward,
-    y down, x right; ``up`` is the world direction that appears up in the image)."""
-    z = _unit(_sub(target, eye))
-    x = _cross(z, list(up))
-    if math.sqrt(sum(c * c for c in x)) < 1e-9:  # looking along up: pick another reference
-        x = _cross(z, [0.0, 1.0, 0.0] if abs(z[1]) < 0.9 else [1.0, 0.0, 0.0])
-    x = _unit(x)
-    y = _cross(z, x)
-    R = [x, y, z]  # rows: camera axes in world coordinates
-    t = [-sum(R[i][k] * eye[k] for k in range(3)) for i in range(3)]
-    return [R[0] + [t[0]], R[1] + [t[1]], R[2] + [t[2]], [0.0, 0.0, 0.0, 1.0]]
-
-
-def intrinsics(width: int, height: int, hfov_deg: float) -> list[list[float]]:
-    """K for a pinhole with square pixels, the principal point at the image centre."""
-    fx = 0.5 * width / math.tan(math.radians(hfov_deg) / 2.0)
-    return [[fx, 0.0, width / 2.0], [0.0, fx, height / 2.0], [0.0, 0.0, 1.0]]
-
-
-def translation(t) -> list[list[float]]:
-    return [[1.0, 0.0, 0.0, float(t[0])], [0.0, 1.0, 0.0, float(t[1])],
-            [0.0, 0.0, 1.0, float(t[2])], [0.0, 0.0, 0.0, 1.0]]
-
-
-def icosphere(radius: float = 1.0, subdivisions: int = 2, center=(0.0, 0.0, 0.0), scale=(1.0, 1.0, 1.0)):
-    """A watertight icosphere (vertices, faces), optionally scaled per axis (an ellipsoid)."""
-    p = (1.0 + math.sqrt(5.0)) / 2.0
-    verts = [_unit(v) for v in ([-1, p, 0], [1, p, 0], [-1, -p, 0], [1, -p, 0], [0, -1, p], [0, 1, p],
-                                [0, -1, -p], [0, 1, -p], [p, 0, -1], [p, 0, 1], [-p, 0, -1], [-p, 0, 1])]
-    faces = [[0, 11, 5], [0, 5, 1], [0, 1, 7], [0, 7, 10], [0, 10, 11], [1, 5, 9], [5, 11, 4],
-             [11, 10, 2], [10, 7, 6], [7, 1, 8], [3, 9, 4], [3, 4, 2], [3, 2, 6], [3, 6, 8],
-             [3, 8, 9], [4, 9, 5], [2, 4, 11], [6, 2, 10], [8, 6, 7], [9, 8, 1]]
-    for _ in range(subdivisions):
-        cache: dict = {}
-
-        def mid(a, b):
-            key = (min(a, b), max(a, b))
-            if key not in cache:
-                verts.append(_unit([(verts[a][k] + verts[b][k]) / 2 for k in range(3)]))
-                cache[key] = len(verts) - 1
-            return cache[key]
-
-        new = []
-        for a, b, c in faces:
-            ab, bc, ca = mid(a, b), mid(b, c), mid(c, a)
-            new += [[a, ab, ca], [b, bc, ab], [c, ca, bc], [ab, bc, ca]]
-        faces = new
-    v = [[center[k] + radius * scale[k] * q[k] for k in range(3)] for q in verts]
-    return v, faces
-
-
-def box(size=(1.0, 1.0, 1.0), center=(0.0, 0.0, 0.0)):
-    """A watertight axis-aligned box (8 vertices, 12 outward-facing triangles)."""
-    hx, hy, hz = (s / 2.0 for s in size)
-    v = [[center[0] + sx * hx, center[1] + sy * hy, center[2] + sz * hz]
-         for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)]
-    f = [[0, 1, 3], [0, 3, 2], [4, 6, 7], [4, 7, 5], [0, 4, 5], [0, 5, 1],
-         [2, 3, 7], [2, 7, 6], [0, 2, 6], [0, 6, 4], [1, 5, 7], [1, 7, 3]]
-    return v, f
-
-
-def default_material(color=(0.5, 0.5, 0.5), roughness: float = 0.5, texture=None) -> dict:
-    return {"base_color": [float(c) for c in color], "roughness": float(roughness),
-            "metallic": 0.0, "texture": texture}
-
-
-def example_spec(dirpath, n_cameras: int = 4, width: int = 64, height: int = 64,
-                 with_table: bool = True, n_distractors: int = 1) -> dict:
-    """Write a small valid SceneSpec (``scene.json``) and its meshes into ``dirpath``; return it.
-
-    Plain geometry for unit tests of the spec and the renderer: the "hand" is an ellipsoid in
-    the hand frame (palm side -z, extending along +x), the object a sphere with UVs touching
-    the palm, a box distractor, a table at z = 0, cameras on a ring looking at the wrist region.
-    Real plans use the hand model (hoi_core.scene.plan)."""
-    os.makedirs(dirpath, exist_ok=True)
-    hv, hf = icosphere(1.0, 2, center=(0.08, 0.0, 0.0), scale=(0.09, 0.045, 0.02))
-    write_mesh_npz(os.path.join(dirpath, "hand.npz"), hv, hf)
-    ov, of = icosphere(0.035, 2)
-    uv = [[0.5 + math.atan2(p[1], p[0]) / (2 * math.pi), 0.5 + math.asin(max(-1.0, min(1.0, p[2] / 0.035))) / math.pi]
-          for p in ov]
-    write_mesh_npz(os.path.join(dirpath, "object.npz"), ov, of, uv=uv)
-    # hand frame: wrist at (0, 0, 0.12), palm facing down (-z of h = -z of w): wTh = translation
-    wTh = translation((-0.06, 0.0, 0.12))
-    # object centre under the palm: palm surface at hand z = -0.02 -> world z = 0.10
-    wTo = translation((0.02, 0.0, 0.12 - 0.02 - 0.035))
-    joints_h = [[0.0, 0.0, 0.0]] + [[0.03 + 0.035 * (j % 4), 0.04 - 0.02 * (j // 4), 0.0]
-                                    for j in range(20)]
-    distractors = []
-    for i in range(n_distractors):
-        name = f"distractor_{i:02d}.npz"
-        bv, bf = box((0.05, 0.05, 0.08))
-        write_mesh_npz(os.path.join(dirpath, name), bv, bf)
-        distractors.append({"category": "box", "id": f"box-{i}", "mesh": name,
-                            "wTo": translation((0.18, -0.15 + 0.1 * i, 0.04)),
-                            "material": default_material((0.2, 0.3, 0.7))})
-    target = [0.0, 0.0, 0.1]
-    cams = []
-    for i in range(n_cameras):
-        a = 2 * math.pi * i / n_cameras
-        eye = [0.6 * math.cos(a), 0.6 * math.sin(a), 0.45]
-        cams.append({"name": f"cam{i:02d}", "width": width, "height": height,
-                     "K": intrinsics(width, height, 50.0), "cTw": look_at_cTw(eye, target)})
-    spec = {
-        "version": VERSION, "id": "example", "seed": 0,
-        "hand": {"model": "builtin", "side": "right", "global_orient": [0.0] * 3,
-                 "hand_pose": [0.0] * 45, "betas": [0.0] * 10, "transl": [0.0] * 3,
-                 "mesh": "hand.npz", "wTh": wTh, "joints_h": joints_h,
-                 "material": default_material((0.8, 0.6, 0.5), 0.6)},
-        "object": {"category": "ball", "id": "ball-0", "mesh": "object.npz", "wTo": wTo,
-                   "material": default_material((0.8, 0.2, 0.1), 0.4,
-                                                {"kind": "checker", "scale": 8.0,
-                                                 "color2": [0.9, 0.9, 0.9]})},
-        "distractors": distractors,
-        "table": ({"wTt": translation((0.0, 0.0, 0.0)), "size": [1.0, 1.0],
-                   "material": default_material((0.6, 0.5, 0.4), 0.8,
-                                                {"kind": "image", "image": "skimage:brick",
-                                                 "scale": 2.0, "color2": [0.0, 0.0, 0.0]})}
-                  if with_table else None),
-        "lights": [{"type": "AREA", "wTl": translation((0.0, 0.0, 1.5)), "energy": 60.0,
-                    "color": [1.0, 1.0, 1.0], "size": 0.5},
-                   {"type": "POINT", "wTl": translation((0.6, -0.6, 0.8)), "energy": 20.0,
-                    "color": [1.0, 0.95, 0.9], "size": 0.05}],
-        "world": {"color": [0.3, 0.3, 0.32], "strength": 0.5, "image": None},
-        "cameras": cams,
-        "render": {"samples": 8, "denoise": False, "seed": 0},
-    }
-    return save(spec, os.path.join(dirpath, "scene.json"))
+_atomic_write = atomic_write  # the former private name (hoi_core.scene.plan calls it)

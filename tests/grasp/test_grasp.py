@@ -12,6 +12,7 @@ from hoi_core.cli.main import main
 from hoi_core.errors import InputError
 from hoi_core.grasp import quality as Q
 from hoi_core.grasp.sdf_grid import ObjectSDF, exact_sdf
+from hoi_core.grasp.objective import GraspObjective, OptimiseResult, optimise
 from hoi_core.grasp.synthesize import HandProxy, hand_zones, reduced_model, synthesize_grasps
 from hoi_core.hand import HandModel
 from hoi_core.hand.poses import PRESETS
@@ -174,8 +175,13 @@ def test_synthesis_fast_meets_goals(hand, category, holds):
     g = grasps[0]
     q = g.quality
     for key in ("max_penetration_mm", "intersection_volume_cm3", "n_contact_regions", "min_distance_mm",
-                "sim_displacement_cm", "seconds_per_grasp"):
+                "sim_displacement_cm"):
         assert key in q and np.isfinite(q[key])
+    # wall times are kept apart from the figures, in Grasp.timings
+    assert not any(k.startswith(("seconds", "time")) for k in q)
+    assert set(g.timings) == {"seconds_per_grasp", "sdf", "optimise", "evaluate_and_simulate"}
+    assert all(np.isfinite(v) and v >= 0 for v in g.timings.values())
+    assert q["search"]["objective"] == GraspObjective().to_dict()
     # every returned grasp is simulated, so passes_goals always includes the simulation
     assert all("sim_displacement_cm" in x.quality for x in grasps)
     assert all(x.quality["passes_goals"] == Q.passes(x.quality) for x in grasps)
@@ -207,6 +213,7 @@ def test_determinism_and_errors(hand):
     a = synthesize_grasps(obj, n=1, rng=5, hand_model=hand, fast=True, simulate=False, n_candidates=4, iters=10)
     b = synthesize_grasps(obj, n=1, rng=5, hand_model=hand, fast=True, simulate=False, n_candidates=4, iters=10)
     assert np.allclose(a[0].vertices, b[0].vertices, atol=1e-6)
+    assert a[0].quality == b[0].quality  # no wall times among the figures: reruns compare equal
     assert "sim_displacement_cm" not in a[0].quality
     with pytest.raises(InputError):
         synthesize_grasps((np.zeros((0, 3)), np.zeros((0, 3), int)), n=1)
@@ -218,14 +225,25 @@ def test_cli_grasp(tmp_path, capsys):
     src = tmp_path / "can.ply"
     sample_object("can", 2).to_trimesh().export(src)
     out = tmp_path / "g"
-    assert main(["grasp", "--object", str(src), "--n", "2", "--seed", "1", "--out", str(out), "--fast"]) == 0
+    assert main(["grasp", "--object", str(src), "--n", "2", "--seed", "1", "--out", str(out), "--fast", "--json"]) == 0
     summary = json.loads((out / "grasps.json").read_text())
     assert len(summary["grasps"]) == 2 and summary["frame"] == "o"
+    # --json (issue 17): one object on stdout, the written folder's summary with each grasp's quality
+    printed = capsys.readouterr().out.splitlines()
+    assert len(printed) == 1
+    doc = json.loads(printed[0])
+    assert doc["out"] == str(out) and doc["summary"] == str(out / "grasps.json") and doc["n"] == 2
+    assert doc["object"] == {"category": summary["object"]["category"], "id": summary["object"]["id"]}
+    assert [(g["rank"], g["folder"], g["quality"]) for g in doc["grasps"]] == \
+        [(g["rank"], g["folder"], g["quality"]) for g in summary["grasps"]]
+    assert doc["passing"] == sum(g["quality"]["passes_goals"] for g in summary["grasps"])
     for g in summary["grasps"]:
         d = out / g["folder"]
         params = json.loads((d / "params.json").read_text())
         assert len(params["hand_pose"]) == 45 and len(params["betas"]) == 10
-        assert "max_penetration_mm" in json.loads((d / "quality.json").read_text())
+        quality = json.loads((d / "quality.json").read_text())
+        assert "max_penetration_mm" in quality and "seconds_per_grasp" not in quality
+        assert g["timings"]["seconds_per_grasp"] > 0 and g["quality"] == quality
         with np.load(d / "hand.npz") as z:
             assert z["vertices"].dtype == np.float32 and z["faces"].dtype == np.int32
         assert (d / "hand.ply").exists()
@@ -265,3 +283,51 @@ def test_back_off_moves_a_slightly_penetrating_grasp_out_and_keeps_good_ones(han
     shift, qb = _back_off(pushed, hand.faces_closed, z.labels, obj.vertices, obj.faces, sdf, qp)
     assert np.linalg.norm(shift) > 0.5e-3 and Q.passes(qb, with_sim=False)
     assert qb["max_penetration_mm"] <= 2.0
+
+
+def test_optimise_uses_the_named_objective(hand):
+    """optimise returns an OptimiseResult; the default GraspObjective reproduces itself, and its
+    named weights are the ones used (no contact pull: the hand does not move toward the object)."""
+    import dataclasses
+
+    from hoi_core.grasp.init import initial_candidates, preclose
+
+    obj = sample_object("can", 1)
+    sdf = ObjectSDF(obj.vertices, obj.faces)
+    z = hand_zones(hand)
+    sub, zs = reduced_model(hand, z)
+    go, tr, hp, _nm, nrm, fam = initial_candidates(obj.vertices, obj.faces, z, hand, 3, np.random.default_rng(0),
+                                                   "right")
+    be = np.zeros((3, 10))
+    tr, hp = preclose(sdf, sub, zs, go, tr, hp, be, nrm)
+    kw = dict(iters=6, side="right", support=[1.0 if f == "support" else 0.0 for f in fam])
+    a = optimise(sdf, sub, zs, go, tr, hp, be, **kw)
+    b = optimise(sdf, sub, zs, go, tr, hp, be, objective=GraspObjective(), **kw)
+    assert isinstance(a, OptimiseResult) and a.iters == 6
+    assert a.global_orient.shape == (3, 3) and a.transl.shape == (3, 3) and a.hand_pose.shape == (3, 45)
+    for f in ("global_orient", "transl", "hand_pose"):
+        np.testing.assert_array_equal(getattr(a, f), getattr(b, f))
+    c = optimise(sdf, sub, zs, go, tr, hp, be, objective=dataclasses.replace(GraspObjective(), contact_weight=0.0),
+                 **kw)
+    assert not np.allclose(c.transl, a.transl, atol=1e-7)
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        GraspObjective().contact_weight = 1.0  # type: ignore[misc]
+
+
+def test_synthesize_takes_keywords_and_passes_accepts_goals():
+    """_synthesize's parameters are keyword-only; quality.passes checks other thresholds (the
+    scene composer's relaxed gate) through goals=."""
+    import inspect
+
+    from hoi_core.grasp import synthesize as SY
+    from hoi_core.scene.compose import RELAXED_GRASP_GATE, grasp_acceptable
+
+    ps = list(inspect.signature(SY._synthesize).parameters.values())
+    assert ps[0].kind is inspect.Parameter.POSITIONAL_OR_KEYWORD
+    assert all(p.kind is inspect.Parameter.KEYWORD_ONLY for p in ps[1:])
+    q = {"max_penetration_mm": 4.0, "n_contact_regions": 2, "min_distance_mm": 3.0}
+    assert not Q.passes(q, with_sim=False)
+    assert Q.passes(q, with_sim=False, goals=RELAXED_GRASP_GATE)
+    assert grasp_acceptable(q, False) and not grasp_acceptable(q, True)
+    assert not grasp_acceptable({**q, "n_contact_regions": 1}, False)
+    assert not grasp_acceptable({"n_contact_regions": 5}, False)  # missing figures: not usable

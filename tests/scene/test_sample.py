@@ -147,13 +147,45 @@ def test_distractors_stand_on_the_table_without_overlap():
         discs.append((c, r))
 
 
-def test_params_to_world_rotation_algebra():
+def _posed(model, p):
+    import torch
+
+    t = {k: torch.tensor(np.asarray(v, np.float32))[None] for k, v in p.items()}
+    with torch.no_grad():
+        out = model(**t)
+        J0 = model(betas=t["betas"]).joints[0, 0].double().numpy()
+    return out.vertices[0].double().numpy(), out.joints[0].double().numpy(), J0
+
+
+@pytest.mark.parametrize("side,wrist", [("right", (0.0, 0.0, 0.0)), ("left", (0.0, 0.0, 0.0)),
+                                        ("right", (0.09, 0.007, 0.006))])
+def test_params_to_world_poses_the_hand_moved_by_wTx(side, wrist):
+    """Posing the hand with ``params_to_world(p, wTx, J0)`` gives ``wTx`` applied to the hand posed
+    with ``p`` (vertices and joints), for random poses, shapes and rigid ``wTx``; also for a hand
+    whose rest wrist is not at the origin (MANO's is near (0.09, 0.007, 0.006)), where the global
+    rotation acts about J0 rather than the origin."""
+    from hoi_core.hand import HandModel
+
+    model = HandModel.builtin(side)
+    if any(wrist):
+        arrays = dict(model.arrays)
+        arrays["template"] = np.asarray(arrays["template"]) + np.asarray(wrist)
+        arrays["joints_template"] = np.asarray(arrays["joints_template"]) + np.asarray(wrist)
+        model = HandModel(arrays, name="moved")
+    model.eval()
     rng = np.random.default_rng(0)
-    for _ in range(5):
-        r = rng.normal(size=3)
-        R = smp._rotvec_to_matrix(r)
-        np.testing.assert_allclose(smp._rotvec_to_matrix(smp._matrix_to_rotvec(R)), R, atol=1e-10)
-        np.testing.assert_allclose(R @ R.T, np.eye(3), atol=1e-12)
+    for _ in range(3):
+        p = {"global_orient": rng.normal(0.0, 1.0, 3), "hand_pose": rng.normal(0.0, 0.2, 45),
+             "betas": rng.normal(0.0, 0.5, 10), "transl": rng.normal(0.0, 0.1, 3)}
+        wTx = smp._rigid(smp._rotvec_to_matrix(rng.normal(size=3)), rng.normal(0.0, 0.3, 3))
+        v_x, j_x, J0 = _posed(model, p)
+        q = smp.params_to_world(p, wTx, J0)
+        v_w, j_w, J0_w = _posed(model, q)
+        np.testing.assert_allclose(v_w, smp._apply(wTx, v_x), atol=2e-6)
+        np.testing.assert_allclose(j_w, smp._apply(wTx, j_x), atol=2e-6)
+        np.testing.assert_allclose(J0_w, J0)  # the rest pose does not move
+        np.testing.assert_array_equal(q["hand_pose"], p["hand_pose"])
+        np.testing.assert_array_equal(q["betas"], p["betas"])
 
 
 def test_cylindrical_uv_in_unit_square():
