@@ -112,7 +112,8 @@ def _fillet(r_corner: float, z_corner: float, rad: float, n: int = 6, bottom: bo
     return pts
 
 
-def u(rng: np.random.Generator, lo: float, hi: float) -> float:
+def _uniform(rng: np.random.Generator, lo: float, hi: float) -> float:
+    """One draw of U(lo, hi) as a float (the shape parameters of the procedural objects)."""
     return float(rng.uniform(lo, hi))
 
 
@@ -120,12 +121,12 @@ def u(rng: np.random.Generator, lo: float, hi: float) -> float:
 # ObMan categories
 # ----------------------------------------------------------------------------------------------
 def bottle(rng: np.random.Generator):
-    R = u(rng, 0.028, 0.045)
-    H = u(rng, 0.15, 0.30)
-    rn = u(rng, 0.011, 0.017)
-    cap_h = u(rng, 0.012, 0.022)
-    neck_h = u(rng, 0.015, 0.04)
-    sh_h = u(rng, 0.18, 0.32) * (H - cap_h - neck_h)
+    R = _uniform(rng, 0.028, 0.045)
+    H = _uniform(rng, 0.15, 0.30)
+    rn = _uniform(rng, 0.011, 0.017)
+    cap_h = _uniform(rng, 0.012, 0.022)
+    neck_h = _uniform(rng, 0.015, 0.04)
+    sh_h = _uniform(rng, 0.18, 0.32) * (H - cap_h - neck_h)
     body_h = H - cap_h - neck_h - sh_h
     f = 0.25 * R
     prof = [(0.0, 0.0)] + _fillet(R, 0.0, f, bottom=True)
@@ -133,17 +134,17 @@ def bottle(rng: np.random.Generator):
     for t in np.linspace(0, 1, 12):
         prof.append((rn + (R - rn) * (1 - smoothstep(t)), body_h + t * sh_h))
     z_neck = body_h + sh_h + neck_h
-    rc = rn + u(rng, 0.0015, 0.004)
+    rc = rn + _uniform(rng, 0.0015, 0.004)
     prof += [(rn, z_neck), (rc, z_neck)] + _fillet(rc, H, 0.002, n=3, bottom=False) + [(0.0, H)]
     params = dict(radius=R, height=H, neck_radius=rn, cap_radius=rc, cap_height=cap_h)
     return revolve(prof), params
 
 
 def bowl(rng: np.random.Generator):
-    R = u(rng, 0.055, 0.10)
-    H = u(rng, 0.04, 0.085)
-    w = u(rng, 0.003, 0.007)
-    rb = u(rng, 0.35, 0.55) * R
+    R = _uniform(rng, 0.055, 0.10)
+    H = _uniform(rng, 0.04, 0.085)
+    w = _uniform(rng, 0.003, 0.007)
+    rb = _uniform(rng, 0.35, 0.55) * R
     zs = np.linspace(0, H, 16)
     r_out = R * np.sqrt(1 - (1 - zs / H) ** 2 * (1 - (rb / R) ** 2))
     outer = [(0.0, 0.0)] + list(zip(r_out, zs)) + [(0.0, H)]
@@ -158,8 +159,8 @@ def bowl(rng: np.random.Generator):
 
 
 def can(rng: np.random.Generator):
-    R = u(rng, 0.026, 0.041)
-    H = u(rng, 0.08, 0.16)
+    R = _uniform(rng, 0.026, 0.041)
+    H = _uniform(rng, 0.08, 0.16)
     c = 0.12 * R
     prof = [(0.0, 0.0), (R - c, 0.0), (R, 0.7 * c * 1.5), (R, H - 1.2 * c), (R - c, H - 0.2 * c),
             (R - c, H), (0.0, H)]
@@ -167,12 +168,12 @@ def can(rng: np.random.Generator):
 
 
 def jar(rng: np.random.Generator):
-    R = u(rng, 0.035, 0.06)
-    H = u(rng, 0.07, 0.165)
-    rn = u(rng, 0.78, 0.92) * R
-    lid_h = u(rng, 0.012, 0.022)
-    rl = rn + u(rng, 0.002, 0.004)
-    sh_h = u(rng, 0.06, 0.12) * H
+    R = _uniform(rng, 0.035, 0.06)
+    H = _uniform(rng, 0.07, 0.165)
+    rn = _uniform(rng, 0.78, 0.92) * R
+    lid_h = _uniform(rng, 0.012, 0.022)
+    rl = rn + _uniform(rng, 0.002, 0.004)
+    sh_h = _uniform(rng, 0.06, 0.12) * H
     body_h = H - lid_h - sh_h - 0.004
     f = 0.15 * R
     prof = [(0.0, 0.0)] + _fillet(R, 0.0, f)
@@ -184,13 +185,13 @@ def jar(rng: np.random.Generator):
 
 
 def knife(rng: np.random.Generator):
-    L = u(rng, 0.18, 0.32)
-    Lh = u(rng, 0.38, 0.45) * L  # handle length
+    L = _uniform(rng, 0.18, 0.32)
+    Lh = _uniform(rng, 0.38, 0.45) * L  # handle length
     Lb = L - Lh
-    wb = u(rng, 0.016, 0.04)  # blade width
-    tb = u(rng, 0.002, 0.003)  # blade thickness
-    wh = u(rng, 0.018, 0.026)  # handle width
-    th = u(rng, 0.012, 0.017)  # handle thickness
+    wb = _uniform(rng, 0.016, 0.04)  # blade width
+    tb = _uniform(rng, 0.002, 0.003)  # blade thickness
+    wh = _uniform(rng, 0.018, 0.026)  # handle width
+    th = _uniform(rng, 0.012, 0.017)  # handle thickness
     tang = 0.6 * Lh
     # blade outline in x-y (x from the handle end of the blade to the tip), spine at y=+wb/2
     spine = [(-tang, wb / 2 * 0.6), (0.0, wb / 2)]
@@ -217,27 +218,27 @@ def knife(rng: np.random.Generator):
 
 
 def cellphone(rng: np.random.Generator):
-    ly = u(rng, 0.13, 0.165)
-    wx = u(rng, 0.062, 0.078)
-    t = u(rng, 0.007, 0.010)
-    r = u(rng, 0.006, 0.012)
+    ly = _uniform(rng, 0.13, 0.165)
+    wx = _uniform(rng, 0.062, 0.078)
+    t = _uniform(rng, 0.007, 0.010)
+    r = _uniform(rng, 0.006, 0.012)
     solid = chamfered_slab(ly, wx, t, r, 0.35 * t)
     return solid, dict(length=ly, width=wx, thickness=t, corner_radius=r)
 
 
 def camera(rng: np.random.Generator):
-    W = u(rng, 0.095, 0.14)  # along x
-    D = u(rng, 0.035, 0.055)  # along y (lens points to -y)
-    H = u(rng, 0.06, 0.095)  # along z
+    W = _uniform(rng, 0.095, 0.14)  # along x
+    D = _uniform(rng, 0.035, 0.055)  # along y (lens points to -y)
+    H = _uniform(rng, 0.06, 0.095)  # along z
     body = chamfered_slab(W, D, H, 0.008, 0.004)
     parts = [body]
-    rl = u(rng, 0.6, 0.85) * min(H, W) / 2 * 0.75
-    ll = u(rng, 0.02, 0.07)
-    lx = u(rng, -0.12, 0.05) * W
+    rl = _uniform(rng, 0.6, 0.85) * min(H, W) / 2 * 0.75
+    ll = _uniform(rng, 0.02, 0.07)
+    lx = _uniform(rng, -0.12, 0.05) * W
     lens = Manifold.cylinder(ll, rl, rl * 0.95, SEG).rotate((90, 0, 0)).translate((lx, -D / 2 + 0.002, -0.04 * H))
     ring = Manifold.cylinder(0.006, rl * 1.08, rl * 1.08, SEG).rotate((90, 0, 0))
     ring = ring.translate((lx, -D / 2 - ll + 0.006, -0.04 * H))
-    grip_w = u(rng, 0.018, 0.028)
+    grip_w = _uniform(rng, 0.018, 0.028)
     grip = chamfered_slab(grip_w, 0.016, H * 0.9, 0.006, 0.004).translate((W / 2 - grip_w / 2 - 0.004, -D / 2 - 0.004, -0.03 * H))
     button = Manifold.cylinder(0.004, 0.005, 0.005, 20).translate((W / 2 - grip_w / 2 - 0.004, -D / 2 + 0.006, H / 2 - 0.001))
     parts += [lens, ring, grip, button]
@@ -249,9 +250,9 @@ def camera(rng: np.random.Generator):
 
 
 def remote_control(rng: np.random.Generator):
-    L = u(rng, 0.14, 0.21)
-    W = u(rng, 0.035, 0.055)
-    T = u(rng, 0.014, 0.024)
+    L = _uniform(rng, 0.14, 0.21)
+    W = _uniform(rng, 0.035, 0.055)
+    T = _uniform(rng, 0.014, 0.024)
     body = chamfered_slab(L, W, T, 0.4 * W, 0.3 * T)
     parts = [body]
     nb = int(rng.integers(3, 7))
@@ -266,17 +267,17 @@ def remote_control(rng: np.random.Generator):
 # unseen categories
 # ----------------------------------------------------------------------------------------------
 def mug(rng: np.random.Generator):
-    R = u(rng, 0.034, 0.048)
-    H = u(rng, 0.075, 0.115)
-    w = u(rng, 0.003, 0.005)
+    R = _uniform(rng, 0.034, 0.048)
+    H = _uniform(rng, 0.075, 0.115)
+    w = _uniform(rng, 0.003, 0.005)
     f = 0.15 * R
     outer = [(0.0, 0.0)] + _fillet(R, 0.0, f) + [(R, H), (0.0, H)]
     inner = [(0.0, 1.5 * w), (R - w, 1.5 * w), (R - w, H + 0.01), (0.0, H + 0.01)]
     cup = revolve(outer) - revolve(inner)
     # handle: an elliptical tube along a half-ellipse arc in the x-z plane on the +x side
-    hr = u(rng, 0.3, 0.42) * H  # arc half height
-    ho = u(rng, 0.02, 0.032)  # how far it sticks out
-    ta, tb = u(rng, 0.004, 0.006), u(rng, 0.006, 0.009)  # tube semi-axes (x-z plane normal, y)
+    hr = _uniform(rng, 0.3, 0.42) * H  # arc half height
+    ho = _uniform(rng, 0.02, 0.032)  # how far it sticks out
+    ta, tb = _uniform(rng, 0.004, 0.006), _uniform(rng, 0.006, 0.009)  # tube semi-axes (x-z plane normal, y)
     zc = 0.52 * H
     n = 24
     rings = []
@@ -297,33 +298,33 @@ def mug(rng: np.random.Generator):
 
 
 def box(rng: np.random.Generator):
-    dims = sorted([u(rng, 0.06, 0.25), u(rng, 0.04, 0.15), u(rng, 0.03, 0.12)], reverse=True)
+    dims = sorted([_uniform(rng, 0.06, 0.25), _uniform(rng, 0.04, 0.15), _uniform(rng, 0.03, 0.12)], reverse=True)
     a, b, c = dims
     # lie on the largest face most of the time, stand up sometimes (cereal box)
     if rng.uniform() < 0.3:
         sx, sy, sz = b, c, a
     else:
         sx, sy, sz = a, b, c
-    r = u(rng, 0.001, 0.004)
+    r = _uniform(rng, 0.001, 0.004)
     solid = chamfered_slab(sx, sy, sz, r, r)
     return solid, dict(size=[sx, sy, sz])
 
 
 def ball(rng: np.random.Generator):
-    r = u(rng, 0.03, 0.11)
+    r = _uniform(rng, 0.03, 0.11)
     return Manifold.sphere(r, 40), dict(radius=r)
 
 
 def banana(rng: np.random.Generator):
-    L = u(rng, 0.15, 0.23)  # arc length
-    r0 = u(rng, 0.0135, 0.021)
-    bend = u(rng, 0.6, 1.1)  # total bend angle (rad)
+    L = _uniform(rng, 0.15, 0.23)  # arc length
+    r0 = _uniform(rng, 0.0135, 0.021)
+    bend = _uniform(rng, 0.6, 1.1)  # total bend angle (rad)
     Rb = L / bend
     th = np.linspace(0, 2 * math.pi, 28, endpoint=False)
     rr = r0 * (1 + 0.07 * np.cos(5 * th))
     cs = CrossSection([np.stack([rr * np.cos(th), rr * np.sin(th)], 1)])
     tube = Manifold.extrude(cs, L, 40)
-    stem = u(rng, 0.08, 0.12)
+    stem = _uniform(rng, 0.08, 0.12)
 
     def taper(s: float) -> float:
         if s > 1 - stem:  # stem: thin
@@ -349,22 +350,22 @@ def banana(rng: np.random.Generator):
 
 
 def drill(rng: np.random.Generator):
-    Lm = u(rng, 0.14, 0.2)  # motor housing length along x
-    rm = u(rng, 0.024, 0.034)
-    hh = u(rng, 0.09, 0.13)  # handle height
+    Lm = _uniform(rng, 0.14, 0.2)  # motor housing length along x
+    rm = _uniform(rng, 0.024, 0.034)
+    hh = _uniform(rng, 0.09, 0.13)  # handle height
     zt = hh + 0.03 + rm  # motor axis height
     motor = cylinder_x(Lm, rm, rm * 0.92).translate((-0.4 * Lm, 0, zt))
     back = Manifold.sphere(rm * 0.98, 32).scale((0.6, 1, 1)).translate((-0.4 * Lm, 0, zt))
-    chuck_l = u(rng, 0.025, 0.04)
+    chuck_l = _uniform(rng, 0.025, 0.04)
     chuck = cylinder_x(chuck_l, rm * 0.6, rm * 0.4).translate((0.6 * Lm - 0.002, 0, zt))
-    bit_l = u(rng, 0.03, 0.07)
+    bit_l = _uniform(rng, 0.03, 0.07)
     bit = cylinder_x(bit_l + 0.006, 0.003, 0.0025, 16).translate((0.6 * Lm + chuck_l - 0.008, 0, zt))
     # handle: elliptical cross-section tilted back by ~15 degrees
-    hw, hd = u(rng, 0.026, 0.034), u(rng, 0.036, 0.046)
+    hw, hd = _uniform(rng, 0.026, 0.034), _uniform(rng, 0.036, 0.046)
     hcs = rounded_rect(hd, hw, 0.45 * hw, 20)
-    tilt = u(rng, 8, 20)
+    tilt = _uniform(rng, 8, 20)
     handle = Manifold.extrude(hcs, hh + 0.03).rotate((0, tilt, 0)).translate((0.0, 0, 0.018))
-    bat = chamfered_slab(u(rng, 0.07, 0.09), u(rng, 0.055, 0.07), 0.032, 0.008, 0.005)
+    bat = chamfered_slab(_uniform(rng, 0.07, 0.09), _uniform(rng, 0.055, 0.07), 0.032, 0.008, 0.005)
     bat = bat.translate((-0.01, 0, 0.016))
     z_trig = zt - rm - 0.012
     x_trig = (z_trig - 0.018) * math.tan(math.radians(tilt)) + hd / 2 / math.cos(math.radians(tilt))
@@ -375,9 +376,9 @@ def drill(rng: np.random.Generator):
 
 
 def spray_bottle(rng: np.random.Generator):
-    R = u(rng, 0.028, 0.045)
-    Hb = u(rng, 0.11, 0.19)
-    waist = u(rng, 0.85, 1.0)
+    R = _uniform(rng, 0.028, 0.045)
+    Hb = _uniform(rng, 0.11, 0.19)
+    waist = _uniform(rng, 0.85, 1.0)
     zs = np.linspace(0, Hb, 14)
     rs = R * (1 - (1 - waist) * np.sin(np.pi * zs / Hb) ** 2)
     rn = 0.014
@@ -388,7 +389,7 @@ def spray_bottle(rng: np.random.Generator):
     prof += [(rn + 0.002, Hb + 0.02), (rn + 0.002, Hb + 0.02 + collar_h), (0.0, Hb + 0.02 + collar_h)]
     body = revolve(prof)
     ztop = Hb + 0.02 + collar_h
-    hl, hw, hhgt = u(rng, 0.055, 0.08), u(rng, 0.024, 0.03), u(rng, 0.03, 0.04)
+    hl, hw, hhgt = _uniform(rng, 0.055, 0.08), _uniform(rng, 0.024, 0.03), _uniform(rng, 0.03, 0.04)
     head = chamfered_slab(hl, hw, hhgt, 0.01, 0.005).translate((0.2 * hl, 0, ztop + hhgt / 2 - 0.002))
     nozzle = cylinder_x(0.012, 0.006, 0.005, 20).translate((0.7 * hl - 0.002, 0, ztop + 0.6 * hhgt))
     trig = chamfered_slab(0.01, 0.014, 0.035, 0.003, 0.002).rotate((0, -15, 0))

@@ -68,10 +68,14 @@ import math
 import os
 import tomllib
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from hoi_core.errors import InputError
+
+if TYPE_CHECKING:  # imported lazily at run time (it pulls in the samplers)
+    from hoi_core.scene.compose import SceneSettings
 
 SPLITS = ("train", "val", "test")
 
@@ -110,7 +114,7 @@ class Job:
     frames: int
     seed: int
     render: dict
-    settings: "object"  # hoi_core.scene.sample.SceneSettings
+    settings: SceneSettings
     splits: dict
     test_categories: tuple = ()
     raw: dict = field(default_factory=dict)

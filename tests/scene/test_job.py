@@ -194,3 +194,13 @@ def test_frames_upper_bound_and_the_largest_values_allowed(tmp_path):
                                   "[grasp]\ncandidates = 64\nlibrary_size = 64\nattempts = 20\n"))
     assert (j.frames, j.settings.clutter, j.settings.grasp_candidates, j.settings.attempts) == (1000000, (0, 32), 64, 20)
     assert j.frame_id(j.frames - 1) == "999999"
+
+
+def test_job_settings_annotation_names_scene_settings():
+    """Job.settings is annotated with the class it holds (it read ``"object"``)."""
+    import typing
+
+    from hoi_core.scene import compose
+    from hoi_core.scene.job import Job
+
+    assert typing.get_type_hints(Job, globalns=vars(compose))["settings"] is compose.SceneSettings
