@@ -155,11 +155,13 @@ def _remove(path: str) -> None:
 
 def move_into(src_dir, dst_dir, rename: dict | None = None) -> list[str]:
     """Move every entry of ``src_dir`` into the existing folder ``dst_dir`` (sorted; ``os.replace``,
-    so each file appears whole), an entry named in ``rename`` under its new name. A folder already
-    at a destination name is removed first (a file is simply replaced). Returns the paths written."""
+    so each file appears whole). An entry named in ``rename`` goes under its new name, and after
+    all the others (a scene file that names the rest appears only once they are in place). A folder
+    already at a destination name is removed first (a file is simply replaced). Returns the paths
+    written, in order."""
     src_dir, dst_dir, rename = os.fspath(src_dir), os.fspath(dst_dir), rename or {}
     out = []
-    for name in sorted(os.listdir(src_dir)):
+    for name in sorted(os.listdir(src_dir), key=lambda n: (n in rename, n)):
         src, dst = os.path.join(src_dir, name), os.path.join(dst_dir, rename.get(name, name))
         if os.path.isdir(dst) and not os.path.islink(dst):
             shutil.rmtree(dst)
@@ -187,7 +189,8 @@ EXISTING = ("error", "replace", "merge")
 def atomic_dir(path, existing: str = "error", prefix: str | None = None):
     """``with atomic_dir(out) as tmp:``: fill ``tmp``, a temporary folder beside ``path``; when the
     block ends without an error it is renamed to ``path``, and when it raises it is removed, so
-    ``path`` is never seen half-built. An existing ``path``:
+    ``path`` is never seen half-built. Temporaries are named ``prefix`` + random (default
+    ``.<name>.tmp-``), so a killed run's leftovers can be found. An existing ``path``:
 
     - ``existing="error"``: :class:`FileExistsError` (checked before the block runs and again at the end);
     - ``"replace"``: the old folder is swapped out and deleted only once the new one is in place;
@@ -207,7 +210,8 @@ def atomic_dir(path, existing: str = "error", prefix: str | None = None):
             raise FileExistsError(f"{path}: already exists")
 
     check()
-    with staging_dir(parent, prefix if prefix is not None else f".{name}.tmp-") as tmp:
+    prefix = prefix if prefix is not None else f".{name}.tmp-"
+    with staging_dir(parent, prefix) as tmp:
         yield tmp
         check()
         if not os.path.lexists(path):
@@ -215,7 +219,7 @@ def atomic_dir(path, existing: str = "error", prefix: str | None = None):
         elif existing == "merge":
             move_into(tmp, path)
         else:  # replace: move the old folder aside, the new one in, then delete the old one
-            old = tempfile.mkdtemp(prefix=f".{name}.old-", dir=parent)
+            old = tempfile.mkdtemp(prefix=prefix + "old-", dir=parent)  # a leftover looks like the temporary
             os.rmdir(old)
             os.replace(path, old)
             try:

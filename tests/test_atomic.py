@@ -93,6 +93,6 @@ def test_staging_dir_and_move_into(tmp_path):
             os.mkdir(p) if n == "old" else open(p, "w").write(n)
         written = atomic.move_into(tmp, dst, rename={"scene.json": "frame.json"})
         open(os.path.join(tmp, "left.txt"), "w").write("stays in the stage")
-    assert [os.path.basename(p) for p in written] == ["old", "frame.json", "z.bin"]
+    assert [os.path.basename(p) for p in written] == ["old", "z.bin", "frame.json"]  # renamed ones last
     assert sorted(os.listdir(dst)) == ["frame.json", "old", "z.bin"] and os.listdir(dst / "old") == []
     assert sorted(os.listdir(tmp_path)) == ["dst"]  # the stage is removed with what was left in it

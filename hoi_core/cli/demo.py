@@ -25,6 +25,7 @@ import sys
 import time
 from pathlib import Path
 
+from hoi_core import atomic
 from hoi_core.errors import HoiError, InputError
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
@@ -216,7 +217,7 @@ def run(args) -> int:
                 metrics["rows"].append(row)
     _write_json(out / "metrics.json", metrics)
     table = _metrics_table(metrics["rows"])
-    (out / "metrics.md").write_text(table + "\n")
+    atomic.write_text(out / "metrics.md", table + "\n")
     print(table)
     _done(t0, str(out / "metrics.json"))
 
@@ -237,9 +238,7 @@ def run(args) -> int:
 
 
 def _write_json(path: Path, obj) -> None:
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(json.dumps(obj, indent=2))
-    os.replace(tmp, path)
+    atomic.write_json(path, obj, indent=2, newline=False)
 
 
 def _fmt(v, digits=3) -> str:
@@ -303,7 +302,5 @@ def _contact_sheet(out: Path, frame: Path, previews: dict) -> Path:
             sheet.paste(im, (ci * tile, y + 18))
             draw.text((ci * tile + 4, y + 3), label, fill=(0, 0, 0))
     path = out / "contact_sheet.png"
-    tmp = out / ".contact_sheet.tmp.png"
-    sheet.save(tmp)
-    os.replace(tmp, path)
+    atomic.write_with(path, lambda tmp: sheet.save(tmp, format="PNG"))
     return path

@@ -44,31 +44,15 @@ def register(sub) -> None:
 
 def _write_all(out: str, write_fn) -> None:
     """Write into a temporary sibling folder, then move it (or its files) into ``out``."""
-    import shutil
-
-    out = os.path.abspath(out)
-    parent = os.path.dirname(out)
-    os.makedirs(parent, exist_ok=True)
     from hoi_core import atomic
 
-    tmp = atomic.temp_dir(parent, prefix=f".{os.path.basename(out)}.")
-    try:
-        write_fn(tmp)
-        if not os.path.exists(out):
-            os.replace(tmp, out)
-            return
-        if not os.path.isdir(out):
-            from hoi_core.errors import InputError
+    out = os.path.abspath(out)
+    if os.path.exists(out) and not os.path.isdir(out):
+        from hoi_core.errors import InputError
 
-            raise InputError(f"--out {out}: exists and is not a folder")
-        for name in sorted(os.listdir(tmp)):
-            dst = os.path.join(out, name)
-            if os.path.isdir(dst):
-                shutil.rmtree(dst)
-            os.replace(os.path.join(tmp, name), dst)
-    finally:
-        if os.path.exists(tmp):
-            shutil.rmtree(tmp)
+        raise InputError(f"--out {out}: exists and is not a folder")
+    with atomic.atomic_dir(out, existing="merge", prefix=f".{os.path.basename(out)}.") as tmp:
+        write_fn(tmp)
 
 
 def run(args) -> int:

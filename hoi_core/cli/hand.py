@@ -3,7 +3,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
 from pathlib import Path
 
 from hoi_core.cli.args import BETA_MAX, beta, non_negative_int
@@ -66,10 +65,7 @@ def run_export(args):
         hand_pose = poses.preset(args.pose, args.side)
     v, j = numpy_hand.forward_numpy(arrays, hand_pose=hand_pose, betas=np.asarray(betas))
     out = args.out
-    out.parent.mkdir(parents=True, exist_ok=True)
     mesh = trimesh.Trimesh(v, faces, process=False)
-    tmp = out.with_name(f".{out.stem}.tmp{ext}")
-    mesh.export(tmp)
     meta = {
         "format": "hoi-hand", "version": 1, "model": model_name, "side": args.side,
         "pose": args.pose, "seed": args.seed if args.pose == "random" else None,
@@ -80,9 +76,12 @@ def run_export(args):
         "vertices": int(len(v)), "faces": int(len(faces)), "watertight": bool(mesh.is_watertight),
     }
     jpath = out.with_suffix(".json")
-    jtmp = jpath.with_name(f".{jpath.stem}.tmp.json")
-    jtmp.write_text(json.dumps(meta, indent=1))
-    os.replace(tmp, out)
-    os.replace(jtmp, jpath)
+    from hoi_core import atomic
+
+    # both files are written to temporaries first; the mesh moves into place, then the JSON, and a
+    # failure leaves no temporary behind
+    with atomic.open_write(jpath, "w", fsync=False) as jf:
+        jf.write(json.dumps(meta, indent=1))
+        atomic.write_with(out, lambda tmp: mesh.export(tmp, file_type=ext[1:]), fsync=False)
     print(f"wrote {out} ({len(v)} vertices, {len(faces)} faces) and {jpath}")
     return 0

@@ -73,23 +73,16 @@ def run_sample(args) -> int:
                        clutter=clutter, categories=cats, mesh_files=meshes, side=args.side,
                        table=not args.no_table, samples=args.samples, denoise=not args.no_denoise,
                        grasp_fast=args.grasp_quality == "fast")
-    import shutil
-
     d = os.path.dirname(out)
-    os.makedirs(d, exist_ok=True)
     from hoi_core import atomic
 
-    tmp = atomic.temp_dir(d, prefix=".scene-sample-")
-    try:  # compose into a temporary folder; move the files into place only when all are written
+    # compose into a temporary folder; move the files into place only when all are written (the
+    # scene file last, under its --out name)
+    with atomic.staging_dir(d, ".scene-sample-") as tmp:
         spec = compose_scene(args.seed, st, out_dir=tmp,
                              scene_id=os.path.splitext(os.path.basename(out))[0], write=True)
         export_textures(spec, os.path.join(d, "textures"))
-        for name in sorted(os.listdir(tmp)):
-            if name != "scene.json":
-                os.replace(os.path.join(tmp, name), os.path.join(d, name))
-        os.replace(os.path.join(tmp, "scene.json"), out)
-    finally:
-        shutil.rmtree(tmp, ignore_errors=True)
+        atomic.move_into(tmp, d, rename={"scene.json": os.path.basename(out)})
     m = spec["meta"]
     print(f"wrote {out}: {spec['object']['category']} ({spec['object']['id']}), {spec['hand']['side']} hand "
           f"{m['placement']}, {len(spec['distractors'])} distractor(s), {len(spec['cameras'])} camera(s)")

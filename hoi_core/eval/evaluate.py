@@ -200,8 +200,9 @@ def write_csv(result: dict, path) -> Path:
         ths[p] = [M.mm_key(t) for t in (pr.hand_thresholds_mm if p == "hand" else pr.object_thresholds_mm)]
         cols += [f"chamfer_cm2_{p}"] + [f"fscore@{k}_{p}" for k in ths[p]]
     cols.append("failure")
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    with open(tmp, "w", newline="") as fh:
+    from hoi_core import atomic
+
+    with atomic.open_write(path, "w", newline="") as fh:   # no temporary left behind on failure
         w = csv.writer(fh)
         w.writerow(cols)
         for s in samples:
@@ -213,5 +214,4 @@ def write_csv(result: dict, path) -> Path:
                 row += ["" if (fs or {}).get(k) is None else f"{fs[k]:.6g}" for k in ths[p]]
             row.append("; ".join(f"{f['part']}: {f['reason']}" for f in s.get("failures", [])))
             w.writerow(row)
-    os.replace(tmp, path)
     return path
