@@ -81,7 +81,17 @@ def test_reconstruct_writes_result(hoi, fake_dataset, trained, tmp_path, capsys)
     r = read_result(out)  # validates: world meshes equal wTh applied to the hand-frame ones
     assert [v.name for v in r.views] == ["00", "02", "03"]
     assert r.source["views_used"] == "00,02,03" and r.source["fusion"] == "mask" and r.source["res"] == 64
-    assert r.hand is not None or r.object is not None
+    # the folder holds what the model reconstructs from these views (not just "some surface", which
+    # reconstruct_frame guarantees by raising otherwise): the same meshes as an in-process run, both parts
+    from hoi_core.infer.reconstruct import reconstruct_frame
+    again, _ = reconstruct_frame(frame, trained["svho"], views="0,2,3", fusion="mask", res=64)
+    for part in ("hand", "object"):
+        got, want = getattr(r, part), getattr(again, part)
+        assert (got is None) == (want is None), part
+        if want is not None:
+            assert np.array_equal(got.faces, want.faces) and np.allclose(got.vertices, want.vertices, atol=1e-6), part
+    assert r.hand is not None and r.object is not None     # the tiny model sees both parts of this frame
+    assert r.side == "right" == json.loads((frame / "scene.json").read_text())["hand"]["side"]
     assert r.timings["total_s"] > 0 and "torch" in r.versions
     ann = json.loads((frame / "annotations.json").read_text())
     assert np.allclose(r.wTh, ann["hand"]["wTh"])
@@ -115,21 +125,41 @@ def test_reconstruct_errors(hoi, fake_dataset, trained, tmp_path, capsys):
     (frame / "views" / "00" / "rgb.png").unlink()
     assert "rgb.png: missing" in err("reconstruct", frame, "--wrist", "gt", "--views", "0", "--checkpoint", ck, "--out", tmp_path / "o6")
     assert "no such file" in err("reconstruct", frame, "--wrist", "gt", "--checkpoint", tmp_path / "nope.safetensors", "--out", tmp_path / "o7")
-    for o in ("o1", "o2", "o3", "o4", "o5", "o6", "o7"):
+    # field report D12: a corrupt scene.json gave side="right" silently; now the file is named
+    (frame / "scene.json").write_text('{"hand": {"side": "left"')
+    e = err("reconstruct", frame, "--wrist", "gt", "--views", "3", "--checkpoint", ck, "--out", tmp_path / "o8")
+    assert "scene.json: not valid JSON" in e and "Traceback" not in e
+    for o in ("o1", "o2", "o3", "o4", "o5", "o6", "o7", "o8"):
         assert not (tmp_path / o).exists()  # nothing half-written
 
 
+def _last_json(capsys) -> dict:
+    """The one JSON object a `--json` command printed on stdout (its tables went to stderr)."""
+    out = capsys.readouterr().out.splitlines()
+    assert all("NaN" not in line for line in out)     # strict JSON
+    assert len(out) == 1, out
+    return json.loads(out[0])
+
+
 def test_eval_ae_and_multiview(hoi, fake_dataset, trained, tmp_path, capsys):
+    from hoi_core.cli.eval import plain
     out = tmp_path / "ev"
     assert hoi("eval", "ae", "--dataset", fake_dataset, "--ae-hand", trained["ae_hand"], "--ae-object",
-               trained["ae_object"], "--out", out, "--samples", 2000) == 0
+               trained["ae_object"], "--out", out, "--samples", 2000, "--json") == 0
+    doc = _last_json(capsys)      # --json (issue 17): the files written and the table, as in ae.json
+    written = json.loads((out / "ae.json").read_text())
+    assert doc["files"] == [str(out / f"ae.{s}") for s in ("md", "csv", "json")] and doc["frames"] == written["frames"]
+    assert doc["columns"] == written["columns"] and doc["table"] == plain(written["table"])   # NaN: null
     rows = list(csv.reader(open(out / "ae.csv")))
     assert rows[0][0] == "model" and rows[0][1:] == ["hand_chamfer_cm2", "hand_fscore@1mm", "hand_fscore@5mm",
                                                     "object_chamfer_cm2", "object_fscore@5mm", "object_fscore@10mm"]
     gt_row = next(r for r in rows if r[0].startswith("GT TSDF"))
     assert float(gt_row[3]) > 0.9  # marching cubes of the GT TSDF is close to the GT mesh at F@5mm
     assert hoi("eval", "multiview", "--method", "svho", "--wrist", "gt", "--dataset", fake_dataset, "--checkpoint", trained["svho"], "--out", out,
-               "--repeats", 2, "--max-views", 2, "--fusion", "mean,mask", "--samples", 1000) == 0
+               "--repeats", 2, "--max-views", 2, "--fusion", "mean,mask", "--samples", 1000, "--json") == 0
+    doc = _last_json(capsys)
+    written = json.loads((out / "multiview.json").read_text())
+    assert doc["rows"] == plain(written["rows"]) and doc["repeats"] == 2 and str(out / "multiview.png") in doc["files"]
     rows = list(csv.DictReader(open(out / "multiview.csv")))
     assert len(rows) == 2 * 2 * 2  # fusions × alignments × view counts
     assert {r["align"] for r in rows} == {"gf", "hand-frame"} and {r["views"] for r in rows} == {"1", "2"}
