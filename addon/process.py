@@ -228,8 +228,7 @@ def write_job_toml(path: str, s) -> str:
         "[grasp]", f"fast = {'true' if getattr(s, 'fast_grasp', True) else 'false'}",
         f"candidates = {int(getattr(s, 'grasp_candidates', 4))}", "",
     ])
-    tmp = path + ".tmp"
-    with open(tmp, "w", encoding="utf-8") as fh:
-        fh.write(text)
-    os.replace(tmp, path)
+    from . import core
+
+    core._load("atomic").write_text(path, text)  # hoi_core.atomic (vendored): no temporary left on failure
     return path

@@ -16,7 +16,8 @@ This module is the one home of that dance (field report D9; tests/test_one_copy.
   given the temporary path) and :func:`open_write` (``with open_write(p, "w") as f:``);
 - folders: :func:`atomic_dir` (build a folder beside its destination, then rename it into place,
   replacing or merging into an existing one), :func:`staging_dir` and :func:`move_into` (stage
-  files in a temporary folder, then move them into an existing folder), :func:`temp_dir`;
+  files in a temporary folder, then move them into an existing folder), :func:`temp_dir` and
+  :func:`commit_dir` (a temporary folder filled elsewhere, renamed into place);
 - :func:`append_line` (one JSON line, atomic with respect to other appenders).
 """
 from __future__ import annotations
@@ -182,6 +183,14 @@ def staging_dir(parent, prefix: str):
         shutil.rmtree(tmp, ignore_errors=True)
 
 
+def commit_dir(tmp, path, what: str = "folder") -> None:
+    """Rename the complete temporary folder ``tmp`` (from :func:`temp_dir`, on the same file
+    system) to ``path``, which must not exist yet (:class:`FileExistsError` naming ``what``)."""
+    if os.path.lexists(path):
+        raise FileExistsError(f"{what} already exists: {os.fspath(path)}")
+    os.replace(tmp, path)
+
+
 EXISTING = ("error", "replace", "merge")
 
 
@@ -215,7 +224,7 @@ def atomic_dir(path, existing: str = "error", prefix: str | None = None):
         yield tmp
         check()
         if not os.path.lexists(path):
-            os.replace(tmp, path)
+            commit_dir(tmp, path)
         elif existing == "merge":
             move_into(tmp, path)
         else:  # replace: move the old folder aside, the new one in, then delete the old one

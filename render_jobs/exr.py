@@ -233,7 +233,6 @@ def write(path: str | os.PathLike, channels: dict[str, np.ndarray], compression:
         acc += len(ch)
     blob = (struct.pack("<ii", MAGIC, 2) + header + np.asarray(offsets, dtype="<u8").tobytes()
             + b"".join(chunks))
-    tmp = f"{path}.{os.getpid()}.tmp"
-    with open(tmp, "wb") as f:
-        f.write(blob)
-    os.replace(tmp, path)
+    from hoi_core import atomic   # standard library only, like this module
+
+    atomic.write_bytes(path, blob, fsync=False)

@@ -125,11 +125,14 @@ def main(argv: list[str]) -> int:
     for o in _objects(colls[0][1]):
         o.hide_render = False
     blend = Path(spec["blend"])
-    tmp = blend.with_name(f".{blend.stem}.tmp.blend")
-    bpy.ops.wm.save_as_mainfile(filepath=str(tmp), check_existing=False, copy=True)
-    os.replace(tmp, blend)
-    out = spec_path.with_name("previews.json")
-    out.write_text(json.dumps(previews, indent=2))
+    from hoi_core import atomic
+
+    def save(tmp):
+        os.unlink(tmp)  # Blender keeps a backup (<name>1) of a file it overwrites: let it overwrite none
+        bpy.ops.wm.save_as_mainfile(filepath=tmp, check_existing=False, copy=True)
+
+    atomic.write_with(blend, save)
+    atomic.write_json(spec_path.with_name("previews.json"), previews, indent=2, newline=False)
     addon.unregister()
     return 0
 

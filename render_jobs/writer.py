@@ -67,10 +67,9 @@ def write_ply(path: str, vertices: np.ndarray, faces: np.ndarray) -> None:
 
 
 def _atomic_bytes(path: str, data: bytes) -> None:
-    tmp = f"{path}.{os.getpid()}.tmp"  # per process: parallel shards may write the same shared file
-    with open(tmp, "wb") as f:
-        f.write(data)
-    os.replace(tmp, path)
+    # a unique temporary per call (parallel shards may write the same shared file); no fsync: a frame
+    # becomes visible only when its folder is renamed into place (commit_frame)
+    atomic.write_bytes(path, data, fsync=False)
 
 
 def write_json(path: str, obj) -> None:
@@ -223,9 +222,7 @@ def write_frame_meta(tmp: str, final: str, spec: dict, spec_dir: str, frame: dic
 
 def commit_frame(tmp: str, final: str) -> None:
     """Move a complete temp frame folder into place (atomic rename on one file system)."""
-    if os.path.exists(final):
-        raise FileExistsError(f"frame folder already exists: {final}")
-    os.rename(tmp, final)
+    atomic.commit_dir(tmp, final, what="frame folder")
 
 
 def remove_tree(path: str) -> None:
