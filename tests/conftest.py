@@ -3,6 +3,7 @@
 - bpy writes to ~/.config/blender and ~/.cache: point it at a temporary folder before anything
   imports bpy, so tests touch nothing outside the repository or the temp folder.
 - With CI=true a skipped test is a failure: a missing dependency must never hide in CI.
+- ``umask_022``: a test run under umask 022 (tests/cli/test_output_modes.py, tests/test_atomic.py).
 """
 from __future__ import annotations
 
@@ -25,3 +26,11 @@ def pytest_runtest_makereport(item, call):
     if IN_CI and report.skipped and not hasattr(report, "wasxfail"):
         report.outcome = "failed"
         report.longrepr = f"skipped under CI=true (skips are failures in CI): {report.longrepr}"
+
+
+@pytest.fixture()
+def umask_022():
+    """Run the test under umask 022 (outputs must get 0644 files and 0755 folders)."""
+    old = os.umask(0o022)
+    yield
+    os.umask(old)

@@ -11,15 +11,8 @@ import pytest
 from hoi_core import atomic
 
 
-@pytest.fixture()
-def umask_022():
-    old = os.umask(0o022)
-    yield
-    os.umask(old)
-
-
 def _mode(p):
-    return stat.S_IMODE(os.stat(p).st_mode)
+    return stat.S_IMODE(os.stat(p).st_mode)  # umask_022: tests/conftest.py
 
 
 def test_write_json_and_open_write(tmp_path, umask_022):

@@ -81,15 +81,10 @@ def _entries(root: str, sub: str, need: str | None = None) -> list[str]:
 
 
 def _copy_dir(src: str, dst: str) -> None:
-    parent = os.path.dirname(dst)
-    tmp = atomic.temp_dir(parent, prefix=f".{os.path.basename(dst)}.merge-")
-    try:
-        shutil.rmtree(tmp)
-        shutil.copytree(src, tmp)
-        os.replace(tmp, dst)
-    finally:
-        if os.path.isdir(tmp):
-            shutil.rmtree(tmp, ignore_errors=True)
+    """Copy the folder ``src`` to ``dst`` (a temporary copy renamed into place; a leftover at ``dst``
+    is replaced)."""
+    with atomic.atomic_dir(dst, existing="replace", prefix=f".{os.path.basename(dst)}.merge-") as tmp:
+        shutil.copytree(src, tmp, dirs_exist_ok=True)
 
 
 def _index_lines(root: str) -> dict:

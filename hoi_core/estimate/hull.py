@@ -81,6 +81,7 @@ import numpy as np
 
 from hoi_core.errors import InputError
 from hoi_core.geometry.grid import DEFAULT_TRUNC, GridSpec, hand_grid
+from hoi_core.geometry.transforms import is_rigid
 
 N_CLASSES = 5
 BACKGROUND, HAND, OBJECT, DISTRACTOR, TABLE = range(5)
@@ -224,8 +225,7 @@ def _rigid(T, name):
     T = np.asarray(T, dtype=np.float64)
     if T.shape != (4, 4) or not np.all(np.isfinite(T)):
         raise InputError(f"{name} must be a finite 4x4 matrix, got shape {T.shape}")
-    R = T[:3, :3]
-    if not np.allclose(R @ R.T, np.eye(3), atol=1e-5) or abs(np.linalg.det(R) - 1) > 1e-5:
+    if not is_rigid(T):
         raise InputError(f"{name} is not a rigid transform (rotation part not orthonormal)")
     return T
 

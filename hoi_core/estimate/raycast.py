@@ -18,6 +18,7 @@ from __future__ import annotations
 import numpy as np
 
 from hoi_core.errors import InputError
+from hoi_core.geometry.transforms import is_rigid
 
 
 def _check_camera(K, cTw, width, height, name: str = "camera"):
@@ -27,8 +28,7 @@ def _check_camera(K, cTw, width, height, name: str = "camera"):
         raise InputError(f"{name}: K must be a finite 3x3 intrinsics matrix with fx, fy > 0, got {K.tolist()}")
     if T.shape != (4, 4) or not np.all(np.isfinite(T)):
         raise InputError(f"{name}: cTw must be a finite 4x4 matrix, got shape {T.shape}")
-    R = T[:3, :3]
-    if not np.allclose(R @ R.T, np.eye(3), atol=1e-5) or abs(np.linalg.det(R) - 1) > 1e-5:
+    if not is_rigid(T):
         raise InputError(f"{name}: cTw is not a rigid transform (rotation part not orthonormal)")
     if int(width) != width or int(height) != height or width < 1 or height < 1:
         raise InputError(f"{name}: width/height must be positive integers, got {width}x{height}")

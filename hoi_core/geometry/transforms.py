@@ -1,7 +1,8 @@
 """4×4 homogeneous transforms named ``aTb`` (maps points in frame b to frame a). Pure numpy.
 
 The one numpy home of the small rotation and camera helpers (field report D3–D5): Rodrigues
-(:func:`rodrigues`, batched), :func:`inverse`, :func:`look_at_cTw` (the OpenCV camera convention of
+(:func:`rodrigues`, batched and smooth at zero; :func:`axis_angle_to_matrix`, one vector),
+:func:`inverse`, :func:`look_at_cTw` (the OpenCV camera convention of
 ``hoi_core.scene.spec``) and the rigid-matrix check (:func:`is_rigid`, one :data:`RIGID_TOL`).
 ``hoi_core.scene.spec`` keeps standard-library twins of ``look_at_cTw`` and the rigid check (it must
 stay stdlib); tests/geometry/test_transforms_twins.py holds them equal. The torch Rodrigues lives in
@@ -83,19 +84,29 @@ def rodrigues(r) -> np.ndarray:
     return np.eye(3) + s * K + (1.0 - c) * (K @ K)
 
 
-#: Rodrigues under its descriptive name: axis-angle (...,3) → rotation (...,3,3).
-axis_angle_to_matrix = rodrigues
+def axis_angle_to_matrix(aa) -> np.ndarray:
+    """One axis-angle (3,) → rotation 3×3, exactly I below 1e-12 rad (scalar ``math`` sine and
+    cosine: the scene sampler's rotations, bit for bit). Batches: :func:`rodrigues`."""
+    aa = np.asarray(aa, dtype=np.float64).reshape(3)
+    th = float(np.linalg.norm(aa))
+    if th < 1e-12:
+        return np.eye(3)
+    k = aa / th
+    K = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
+    return np.eye(3) + math.sin(th) * K + (1 - math.cos(th)) * K @ K
 
 
 def is_rigid(T, tol: float = RIGID_TOL) -> bool:
-    """Whether ``T`` is a finite 4×4 rigid transform: every entry of RᵀR within ``tol`` of I, the
-    last row within ``tol`` of (0, 0, 0, 1), det R > 0 (no reflection, no scale)."""
+    """Whether ``T`` is a finite 4×4 rigid transform (or a 3×3 rotation): every entry of RᵀR within
+    ``tol`` of I, the last row of a 4×4 within ``tol`` of (0, 0, 0, 1), det R > 0 (no reflection,
+    no scale)."""
     m = np.asarray(T, dtype=np.float64)
-    if m.shape != (4, 4) or not np.all(np.isfinite(m)):
+    if m.shape not in ((4, 4), (3, 3)) or not np.all(np.isfinite(m)):
         return False
     R = m[:3, :3]
-    return bool(np.max(np.abs(m[3] - (0.0, 0.0, 0.0, 1.0))) <= tol
-                and np.max(np.abs(R.T @ R - np.eye(3))) <= tol and np.linalg.det(R) > 0)
+    if m.shape == (4, 4) and np.max(np.abs(m[3] - (0.0, 0.0, 0.0, 1.0))) > tol:
+        return False
+    return bool(np.max(np.abs(R.T @ R - np.eye(3))) <= tol and np.linalg.det(R) > 0)
 
 
 def _unit3(a: np.ndarray) -> np.ndarray:

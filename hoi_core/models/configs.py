@@ -17,6 +17,7 @@ import dataclasses
 from dataclasses import dataclass
 
 from hoi_core.errors import InputError
+from hoi_core.geometry.grid import HAND_GRID_CENTER, HAND_GRID_SIDE
 
 
 @dataclass
@@ -36,8 +37,8 @@ class PVQVAEConfig:
     restart_interval: int = 25       # dead-code restart check every N batches, doubling after a restart
     n_query: int = 4096              # query points per sample for the L1 loss
     near_frac: float = 0.5           # fraction of query points drawn from |s| < trunc voxels
-    grid_center: tuple = (0.06, 0.0, -0.03)
-    grid_side: float = 0.32
+    grid_center: tuple = HAND_GRID_CENTER
+    grid_side: float = HAND_GRID_SIDE
 
     @property
     def n_patches(self) -> int:
@@ -75,8 +76,8 @@ class SVHOConfig:
     empty_weight: float = 0.25       # CE weight of the empty-space index (index 0 after canonicalisation)
     other_weight: float = 0.75       # CE weight of each other index
     mask_weight: float = 0.5         # weight of the auxiliary hand-object mask loss
-    grid_center: tuple = (0.06, 0.0, -0.03)
-    grid_side: float = 0.32
+    grid_center: tuple = HAND_GRID_CENTER
+    grid_side: float = HAND_GRID_SIDE
 
     def validate(self) -> "SVHOConfig":
         if self.image_size % 32:
@@ -138,8 +139,8 @@ class IHOIConfig:
     n_points: int = 1024             # SDF samples per training sample and step
     train_views: int = 3             # up to this many views fused per training sample (half the samples: 1)
     vis_eps: float = 0.05            # view weight floor in the fusion (visibility = 1 − p(distractor))
-    grid_center: tuple = (0.06, 0.0, -0.03)
-    grid_side: float = 0.32
+    grid_center: tuple = HAND_GRID_CENTER
+    grid_side: float = HAND_GRID_SIDE
 
     def validate(self) -> "IHOIConfig":
         if self.image_size % 32:

@@ -39,6 +39,7 @@ import torch.nn as nn
 import torch.nn.functional as F
 
 from hoi_core.errors import InputError
+from hoi_core.geometry.grid import HAND_GRID_CENTER, HAND_GRID_SIDE
 
 HAND_CHANNELS = 20   # the 20 non-wrist keypoints (G-HOP's released code)
 
@@ -65,8 +66,8 @@ class GHOPConfig:
     latent_scale: float = 1.0        # set from the trained autoencoder's latents
     latent_clip: float = 3.0         # DDIM clamps predicted object latents to ±this (unit-variance latents)
     prediction: str = "v"            # network target: v (= √ᾱ ε − √(1−ᾱ) x₀, default) or eps (G-HOP's code)
-    grid_center: tuple = (0.06, 0.0, -0.03)
-    grid_side: float = 0.32
+    grid_center: tuple = HAND_GRID_CENTER
+    grid_side: float = HAND_GRID_SIDE
 
     @property
     def channels(self) -> int:

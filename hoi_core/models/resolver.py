@@ -35,6 +35,7 @@ import torch
 from torch import nn
 
 from hoi_core.errors import InputError
+from hoi_core.geometry.grid import HAND_GRID_CENTER, HAND_GRID_SIDE
 
 KIND = "resolver"
 CHANNELS = ("free", "support", "unknown", "seen", "occupied", "hull_tsdf", "hand_tsdf")
@@ -56,8 +57,8 @@ class ResolverConfig:
                                      # the head starts at zero, so an untrained model returns the hull
     level: float = 0.0               # iso-level of the tanh output taken as the surface (calibrated
                                      # on the validation samples by the trainer: the best mean IoU)
-    grid_center: tuple = (0.06, 0.0, -0.03)
-    grid_side: float = 0.32
+    grid_center: tuple = HAND_GRID_CENTER
+    grid_side: float = HAND_GRID_SIDE
     hull_params: dict = field(default_factory=dict)   # HullParams of the training hulls (for the record)
 
     def validate(self) -> "ResolverConfig":

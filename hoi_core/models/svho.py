@@ -34,7 +34,9 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
+from hoi_core.data.format import LABELS
 from hoi_core.errors import InputError
+from hoi_core.geometry.grid import HAND_GRID_CENTER, HAND_GRID_SIDE
 from hoi_core.models.configs import SVHOConfig, svho_config, to_dict
 from hoi_core.models.pvqvae import PVQVAE
 from hoi_core.models.resnet import IMAGENET_MEAN, IMAGENET_STD, ResNet18
@@ -68,7 +70,7 @@ def project(points_h: torch.Tensor, cTh: torch.Tensor, K: torch.Tensor):
 
 
 def crop_to_grid(image: np.ndarray, K: np.ndarray, cTh: np.ndarray, size: int,
-                 center=(0.06, 0.0, -0.03), side: float = 0.32, mask: np.ndarray | None = None,
+                 center=HAND_GRID_CENTER, side: float = HAND_GRID_SIDE, mask: np.ndarray | None = None,
                  margin: float = 1.05, where: str = "view", shift=(0.0, 0.0), remap=None):
     """Square crop around the projection of the hand-frame grid cube, resampled to size × size.
 
@@ -116,9 +118,9 @@ def crop_to_grid(image: np.ndarray, K: np.ndarray, cTh: np.ndarray, size: int,
     return crop.numpy(), K_crop, (None if mcrop is None else mcrop.numpy())
 
 
-def remap_mask(mask: np.ndarray, keep=(1, 2)) -> np.ndarray:
-    """Renderer labels (0 bg, 1 hand, 2 object, 3 distractor, 4 table) → 0 bg and the labels in
-    ``keep`` (default 1 hand, 2 object; every other label → 0)."""
+def remap_mask(mask: np.ndarray, keep=(LABELS["hand"], LABELS["object"])) -> np.ndarray:
+    """Renderer labels (``hoi_core.data.format.LABELS``: 0 bg, 1 hand, 2 object, 3 distractor,
+    4 table) → 0 bg and the labels in ``keep`` (default hand and object; every other label → 0)."""
     m = np.asarray(mask)
     if m.ndim == 3:
         m = m[..., 0]

@@ -118,8 +118,6 @@ def to_result(model, s: dict, category: str, k: int, meta: dict):
 def sample_to_dir(out, category: str, n: int = 8, checkpoint=None, seed: int = 0, steps: int = 50,
                   guidance: float = 2.0, fit_steps: int = 300, overwrite: bool = False) -> dict:
     """Sample, write the Result folders and summary.json (all or nothing); returns the summary."""
-    import shutil
-
     from hoi_core import atomic
     from hoi_core.result import write_result
 
@@ -131,9 +129,8 @@ def sample_to_dir(out, category: str, n: int = 8, checkpoint=None, seed: int = 0
     samples = sample(model, category, n, seed, steps, guidance, fit_steps)
     src = {"category": category, "seed": int(seed), "ddim_steps": int(steps), "guidance": float(guidance),
            "checkpoint_step": int(meta["info"].get("step", 0))}
-    tmp = out.parent / f".{out.name}.tmp-{int(time.time() * 1e6)}"
-    tmp.mkdir(parents=True)
-    try:
+    with atomic.atomic_dir(out, existing="replace", prefix=f".{out.name}.tmp-") as tmp_dir:
+        tmp = Path(tmp_dir)
         recs, verts = [], []
         for k, s in enumerate(samples):
             res, rec, hv = to_result(model, s, category, k, src)
@@ -149,10 +146,4 @@ def sample_to_dir(out, category: str, n: int = 8, checkpoint=None, seed: int = 0
                    "seconds_per_sample": float(np.mean([r["seconds"]["total"] for r in recs])),
                    "samples": recs}
         atomic.write_text(tmp / "summary.json", json.dumps(summary, indent=1) + "\n")
-        if out.exists():
-            shutil.rmtree(out)
-        tmp.rename(out)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
     return summary

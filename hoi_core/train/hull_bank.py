@@ -51,6 +51,7 @@ from pathlib import Path
 import numpy as np
 
 from hoi_core.errors import HoiError, InputError
+from hoi_core.geometry.transforms import axis_angle_to_matrix
 from hoi_core import atomic
 from hoi_core.data.frames import read_json as _read_json
 
@@ -125,9 +126,8 @@ def _apply(T, p):
 
 
 def _rotation(axis, ang):
-    axis = np.asarray(axis, float) / max(np.linalg.norm(axis), 1e-12)
-    K = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
-    return np.eye(3) + np.sin(ang) * K + (1 - np.cos(ang)) * K @ K
+    """Rotation by ``ang`` radians about ``axis``."""
+    return axis_angle_to_matrix(np.asarray(axis, float) / max(np.linalg.norm(axis), 1e-12) * ang)
 
 
 def _table_mesh(spec_table, z: float):

@@ -9,13 +9,6 @@ import numpy as np
 import pytest
 
 
-@pytest.fixture()
-def umask_022():
-    old = os.umask(0o022)
-    yield
-    os.umask(old)
-
-
 def _mode(p):
     return stat.S_IMODE(os.stat(p).st_mode)
 

@@ -72,7 +72,8 @@ def test_one_rigid_tolerance_and_checks_agree():
         assert result_ok == spec_ok, (i, eps, where)
     mirror = np.diag([1.0, 1.0, -1.0, 1.0])
     assert not T.is_rigid(mirror) and not check._rigid(mirror)
-    assert not T.is_rigid(np.full((4, 4), np.nan)) and not T.is_rigid(np.eye(3))
+    assert not T.is_rigid(np.full((4, 4), np.nan)) and not T.is_rigid(np.eye(2))
+    assert T.is_rigid(T.rodrigues([0.1, 0.2, 0.3])) and not T.is_rigid(2 * np.eye(3))  # a 3x3 rotation
 
 
 def test_rodrigues_batched_and_one_copy():
@@ -88,7 +89,10 @@ def test_rodrigues_batched_and_one_copy():
         np.testing.assert_allclose(Rb[idx], np.eye(3) + math.sin(th) * K + (1 - math.cos(th)) * K @ K,
                                    atol=1e-12)
     np.testing.assert_array_equal(T.rodrigues(np.zeros(3)), np.eye(3))
-    assert numpy_hand.rodrigues is T.rodrigues and T.axis_angle_to_matrix is T.rodrigues
+    assert numpy_hand.rodrigues is T.rodrigues
+    for v in r.reshape(-1, 3)[:20]:
+        np.testing.assert_allclose(T.axis_angle_to_matrix(v), T.rodrigues(v), atol=1e-14)
+    np.testing.assert_array_equal(T.axis_angle_to_matrix([0.0, 1e-13, 0.0]), np.eye(3))
     torch = pytest.importorskip("torch")
     from hoi_core.hand.model import rodrigues as torch_rodrigues
 

@@ -35,6 +35,7 @@ import numpy as np
 
 from hoi_core.data import format as fmt
 from hoi_core.errors import InputError
+from hoi_core.geometry.transforms import is_rigid
 from hoi_core.hand import skeleton
 from hoi_core.hand.mano import _NUMPY_OK, ManoFiles, _latin1_encode  # noqa: F401 (ManoFiles re-exported)
 
@@ -204,7 +205,7 @@ def check_rotation(R, where: str, tol: float = 1e-3) -> np.ndarray:
     R = np.asarray(R, np.float64)
     if R.shape != (3, 3) or not np.isfinite(R).all():
         raise InputError(f"{where}: expected a finite 3x3 rotation, got shape {R.shape}")
-    if not np.allclose(R.T @ R, np.eye(3), atol=tol) or np.linalg.det(R) <= 0:
+    if not is_rigid(R, tol=tol):  # a looser tolerance than RIGID_TOL: float32 sources drift
         raise InputError(f"{where}: not a rotation matrix (R^T R != I or det <= 0)")
     U, _, Vt = np.linalg.svd(R)
     return U @ Vt
