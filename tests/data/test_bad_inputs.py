@@ -65,7 +65,7 @@ def test_a_bad_index_line_is_skipped_and_reported_everywhere(ds, line, capsys, c
     # the documented reader, the trainers' list and the renderer's resume: skip it, warn with file:line
     caplog.set_level(logging.WARNING, logger="hoi.data")
     assert Dataset(ds).ids == ["000000", "000001"] and Dataset(ds).split("val") == ["000001"]
-    from hoi_core.train.datasets import list_frames
+    from hoi_core.data.frames import list_frames
 
     assert [p.name for p in list_frames(ds)] == ["000000", "000001"]
     assert [p.name for p in list_frames(ds, "train")] == ["000000"]
@@ -92,7 +92,7 @@ def test_repeated_ids_one_rule(ds, caplog):
         first = f.readline()
     with open(ds / fmt.INDEX, "ab") as f:
         f.write(first)
-    from hoi_core.train.datasets import list_frames
+    from hoi_core.data.frames import list_frames
 
     caplog.set_level(logging.WARNING, logger="hoi.data")
     assert len(list_frames(ds)) == len(Dataset(ds)) == 2            # the trainers listed 000000 twice

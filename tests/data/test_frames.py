@@ -201,3 +201,25 @@ def test_frame_readers_go_through_the_layer():
                                       '"meshes" / "object.ply"', '"meshes" / f"{p}.ply"', '"meshes" / f"{part}.ply"')):
             offenders.append(f"{rel}: reads a frame file itself")
     assert not offenders, offenders
+
+
+def test_sdf_bank_templates_read_meshes_through_the_one_reader(tmp_path):
+    """D11: the SDF bank read template meshes with trimesh (a fourth PLY reader); now hoi_core.data.ply,
+    so a malformed template mesh is an InputError naming the file, and the centre is the same."""
+    from hoi_core.objects.io import save_ply
+    from hoi_core.train.sdf_bank import read_templates
+
+    root = tmp_path / "ds"
+    wTh = _T(0.2)
+    ann = {"hand": {"wTh": wTh.tolist(), "side": "right", "hand_pose": [0.0] * 45},
+           "object": {"wTo": np.eye(4).tolist()}, "views": []}
+    d = _frame(root, "000000", ann=ann, scene={"hand": {"side": "right"}})
+    (root / fmt.INDEX).write_text('{"id": "000000", "split": "train"}\n')
+    (d / "meshes").mkdir()
+    v = np.array([[0.0, 0, 0], [0.1, 0, 0], [0, 0.1, 0], [0, 0, 0.1]])
+    save_ply(v, np.array([[0, 1, 2], [0, 1, 3]]), d / fmt.OBJECT_PLY)
+    (t,) = read_templates([root], "train")
+    assert np.allclose(t.o_center, np.array([0.05, 0.05, 0.05]) - [0.2, 0.0, 0.5])
+    (d / fmt.OBJECT_PLY).write_bytes((d / fmt.OBJECT_PLY).read_bytes().replace(b"float x", b"float128 x"))
+    with pytest.raises(InputError, match="object.ply: header line .*float128"):
+        read_templates([root], "train")
