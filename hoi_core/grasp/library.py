@@ -46,7 +46,7 @@ log = logging.getLogger("hoi.grasp.library")
 
 LIBRARY_FORMAT = "hoi-grasp-library"
 #: Bump when synthesis or the entry layout changes (keys change, old entries are ignored).
-LIBRARY_VERSION = 1
+LIBRARY_VERSION = 2  # 2: the proxy term's object points from the seeded sampler (issue 17, D1)
 
 #: Per-frame perturbation at ``jitter = 1`` (standard deviations): every finger joint angle, a
 #: common closure factor of the articulation, a rotation of the whole hand about the grasp centre

@@ -57,6 +57,40 @@ def hand_zones(model) -> HandZones:
     return HandZones(labels=labels, zones=zones, palm_centre=centre)
 
 
+def farthest_points(points: np.ndarray, k: int, first: int = 0) -> np.ndarray:
+    """Indices of ``k`` of ``points`` (N,3) chosen by farthest-point sampling from ``first``: each
+    next point is the one farthest from those already chosen (an even spread; deterministic)."""
+    P = np.asarray(points, np.float64)
+    x, y, z = (np.ascontiguousarray(P[:, i]) for i in range(3))
+    d = (x - x[first]) ** 2 + (y - y[first]) ** 2 + (z - z[first]) ** 2  # squared distances
+    k = min(int(k), len(P))
+    out = np.empty(k, np.int64)
+    out[0] = first
+    t, u = np.empty_like(d), np.empty_like(d)
+    for i in range(1, k):
+        j = int(d.argmax())
+        out[i] = j
+        np.subtract(x, x[j], out=t)
+        np.multiply(t, t, out=u)
+        np.subtract(y, y[j], out=t)
+        u += t * t
+        np.subtract(z, z[j], out=t)
+        u += t * t
+        np.minimum(d, u, out=d)
+    return out
+
+
+def object_points(vertices, faces, n: int = 1500, seed=0, oversample: int = 3) -> np.ndarray:
+    """``n`` points spread evenly over the object's surface (object frame), for the hand-proxy
+    penetration term: ``oversample * n`` seeded area-weighted samples
+    (:func:`hoi_core.geometry.sampling.sample_surface`) thinned to exactly ``n`` by farthest-point
+    sampling. Deterministic for a given seed."""
+    from hoi_core.geometry.sampling import sample_surface
+
+    pts = sample_surface(vertices, faces, int(oversample) * int(n), seed=seed)
+    return pts[farthest_points(pts, n)]
+
+
 def reduced_model(model, zones: HandZones, n_points: int = 900, seed: int = 0):
     """A hand model posing only a subset of the vertices (the contact zones, the fingertip
     vertices and ~``n_points`` spread evenly by farthest-point sampling), for fast optimisation.
@@ -67,16 +101,9 @@ def reduced_model(model, zones: HandZones, n_points: int = 900, seed: int = 0):
     arrays = model.arrays
     V = np.asarray(arrays["template"], np.float64)
     keep = set(int(i) for ix in zones.zones.values() for i in ix) | set(int(i) for i in arrays["tips"])
-    # farthest point sampling
     rng = np.random.default_rng(seed)
-    first = int(rng.integers(len(V)))
-    d = np.linalg.norm(V - V[first], axis=1)
-    fps = [first]
-    for _ in range(n_points - 1):
-        k = int(np.argmax(d))
-        fps.append(k)
-        d = np.minimum(d, np.linalg.norm(V - V[k], axis=1))
-    idx = np.array(sorted(keep | set(fps)), dtype=np.int64)
+    fps = farthest_points(V, n_points, first=int(rng.integers(len(V))))
+    idx = np.array(sorted(keep | set(int(i) for i in fps)), dtype=np.int64)
     pos = -np.ones(len(V), dtype=np.int64)
     pos[idx] = np.arange(len(idx))
     sub = dict(arrays)

@@ -44,7 +44,7 @@ from hoi_core.grasp.init import (INIT_PRESETS, _axis_angle_to_rotmat, _frame, _r
                                  _rotmat_to_axis_angle, initial_candidates, preclose)
 from hoi_core.grasp.objective import (DEFAULT_OBJECTIVE, GraspObjective, OptimiseResult, _Adam,  # noqa: F401
                                       _softmin, optimise)
-from hoi_core.grasp.proxy import HandProxy, HandZones, hand_zones, reduced_model  # noqa: F401
+from hoi_core.grasp.proxy import HandProxy, HandZones, hand_zones, object_points, reduced_model  # noqa: F401
 from hoi_core.grasp.sdf_grid import ObjectSDF
 from hoi_core.grasp.select import back_off, rank_key, select_diverse
 from hoi_core.hand import limits as hand_limits
@@ -229,10 +229,7 @@ def _synthesize(object_mesh, *, n: int, rng, hand_model, fast: bool, side: str, 
     sub_model, sub_zones = reduced_model(model, zones)
     proxy = HandProxy(model)
     pieces = _sim_pieces(model, zones)
-    import trimesh
-
-    obj_pts, _ = trimesh.sample.sample_surface_even(trimesh.Trimesh(ov, of, process=False), 1500,
-                                                    seed=int(rng.integers(2**31)))
+    obj_pts = object_points(ov, of, 1500, seed=int(rng.integers(2**31)))
     sim_obj = (sim_object if sim_object is not None else Q.SimObject(ov, of)) if simulate else None
     cands: list[Candidate] = []
     t_opt = 0.0

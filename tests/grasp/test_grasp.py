@@ -320,7 +320,7 @@ def test_synthesize_takes_keywords_and_passes_accepts_goals():
     import inspect
 
     from hoi_core.grasp import synthesize as SY
-    from hoi_core.scene.compose import RELAXED_GRASP_GATE, grasp_acceptable
+    from hoi_core.scene.grasps import RELAXED_GRASP_GATE, grasp_acceptable
 
     ps = list(inspect.signature(SY._synthesize).parameters.values())
     assert ps[0].kind is inspect.Parameter.POSITIONAL_OR_KEYWORD
@@ -331,3 +331,26 @@ def test_synthesize_takes_keywords_and_passes_accepts_goals():
     assert grasp_acceptable(q, False) and not grasp_acceptable(q, True)
     assert not grasp_acceptable({**q, "n_contact_regions": 1}, False)
     assert not grasp_acceptable({"n_contact_regions": 5}, False)  # missing figures: not usable
+
+
+def test_object_points_exact_seeded_and_even(caplog):
+    """The proxy term's object points come from the project's seeded sampler thinned by farthest
+    points: exactly n of them (trimesh's rejection sampler gave 1451/1500 on this mug and logged
+    "only got N/1500 samples!"), the same for a seed, spread more evenly than raw samples."""
+    import logging
+
+    from hoi_core.geometry.sampling import sample_surface
+    from hoi_core.grasp.proxy import object_points
+
+    mug = sample_object("mug", 4)
+    with caplog.at_level(logging.WARNING):
+        p = object_points(mug.vertices, mug.faces, 1500, seed=1)
+    assert p.shape == (1500, 3) and not caplog.records
+    np.testing.assert_array_equal(p, object_points(mug.vertices, mug.faces, 1500, seed=1))
+    assert not np.array_equal(p, object_points(mug.vertices, mug.faces, 1500, seed=2))
+    assert np.abs(exact_sdf(p[:200], mug.vertices, mug.faces)).max() < 1e-6  # on the surface
+    from scipy.spatial import cKDTree
+
+    raw = sample_surface(mug.vertices, mug.faces, 1500, seed=1)
+    nn = lambda x: cKDTree(x).query(x, k=2)[0][:, 1]  # noqa: E731
+    assert nn(p).min() > 3 * nn(raw).min() and nn(p).std() < nn(raw).std()
