@@ -5,43 +5,32 @@ with the origin at the top-left image corner (pixel (u, v) covers [u, u+1) x [v,
 maps world points into the camera. Blender: the camera looks down its local -z with +y up;
 intrinsics are a focal length in mm over a sensor width, a shift in units of the image width
 (sensor fit HORIZONTAL) and a pixel aspect ratio for fx != fy.
+
+OpenCV -> Blender is the renderer's own conversion, ``render_jobs.compat.opencv_to_blender_camera``
+(vendored with the extension; it refuses skew and non-positive focal lengths), so the add-on and
+the renderer place a camera the same way; this module adds its inverse and the bpy side.
 """
 from __future__ import annotations
 
 import numpy as np
 
-SENSOR_WIDTH_MM = 36.0
+from . import core
+
+_compat = core.compat()
+SENSOR_WIDTH_MM = _compat.SENSOR_WIDTH_MM
 #: OpenCV camera axes expressed in Blender camera axes (and back): flip y and z
-CV_TO_BL = np.diag([1.0, -1.0, -1.0, 1.0])
+CV_TO_BL = _compat.CV_TO_BLENDER_CAM
 
 
 def opencv_to_blender(K, cTw, width: int, height: int) -> dict:
-    """Blender camera settings reproducing an OpenCV camera.
-
-    Returns ``matrix_world`` (4x4 numpy, the Blender camera object's world matrix), ``lens``
-    (mm), ``sensor_width`` (mm, sensor fit HORIZONTAL), ``shift_x``, ``shift_y``,
-    ``pixel_aspect_x``, ``pixel_aspect_y`` (render settings; both >= 1), ``resolution_x``,
-    ``resolution_y``.
+    """Blender camera settings reproducing an OpenCV camera: ``render_jobs.compat``'s
+    ``opencv_to_blender_camera`` (``matrix_world``, ``lens``, ``sensor_width``, ``sensor_fit``,
+    ``shift_x``, ``shift_y``, ``pixel_aspect_x``, ``pixel_aspect_y``; ValueError for a K with skew
+    or a focal length <= 0) plus the render size ``resolution_x``, ``resolution_y``.
     """
-    K = np.asarray(K, dtype=np.float64)
-    cTw = np.asarray(cTw, dtype=np.float64)
-    fx, fy, cx, cy = K[0, 0], K[1, 1], K[0, 2], K[1, 2]
-    ycor = fx / fy  # Blender's pixel_aspect_y / pixel_aspect_x
-    if ycor >= 1.0:
-        asp_x, asp_y = 1.0, ycor
-    else:
-        asp_x, asp_y = 1.0 / ycor, 1.0
-    return {
-        "matrix_world": np.linalg.inv(cTw) @ CV_TO_BL,
-        "lens": fx * SENSOR_WIDTH_MM / width,
-        "sensor_width": SENSOR_WIDTH_MM,
-        "shift_x": (0.5 * width - cx) / width,
-        "shift_y": (cy - 0.5 * height) * ycor / width,
-        "pixel_aspect_x": asp_x,
-        "pixel_aspect_y": asp_y,
-        "resolution_x": int(width),
-        "resolution_y": int(height),
-    }
+    p = dict(_compat.opencv_to_blender_camera(K, cTw, width, height))
+    p["resolution_x"], p["resolution_y"] = int(width), int(height)
+    return p
 
 
 def blender_to_opencv(matrix_world, lens: float, sensor_width: float, sensor_fit: str,
@@ -77,7 +66,7 @@ def apply_to_camera(cam_obj, scene, K, cTw, width: int, height: int, set_resolut
     p = opencv_to_blender(K, cTw, width, height)
     data = cam_obj.data
     data.type = "PERSP"
-    data.sensor_fit = "HORIZONTAL"
+    data.sensor_fit = p["sensor_fit"]
     data.sensor_width = p["sensor_width"]
     data.lens = p["lens"]
     data.shift_x = p["shift_x"]

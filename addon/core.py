@@ -35,6 +35,14 @@ def spec():
     return _load("scene.spec")
 
 
+def compat():
+    """``render_jobs.compat`` (numpy; bpy only inside its functions): the one OpenCV -> Blender
+    camera conversion, ``opencv_to_blender_camera``. Vendored beside ``hoi_core`` in the extension."""
+    if VENDORED:
+        return importlib.import_module(f"{__package__}._vendor.render_jobs.compat")
+    return importlib.import_module("render_jobs.compat")
+
+
 def numpy_hand():
     """``hoi_core.hand.numpy_hand`` (torch-free hand model), or None when it is not available."""
     try:

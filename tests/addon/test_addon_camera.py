@@ -41,8 +41,18 @@ def test_projection_matches_opencv(registered, w, h, fx, fy, cx, cy):
     uv = pc @ K.T
     uv = uv[:, :2] / uv[:, 2:]
     err = np.abs(_blender_pixels(scene, cam, pts, w, h) - uv).max()
-    assert err <= 0.5, err
-    assert err < 1e-3  # in fact exact up to float32
+    assert err < 1e-3, err  # exact up to float32
+    # the camera holds the renderer's own conversion (render_jobs.compat): the principal point as
+    # shifts in image widths, the horizontal sensor fit, fx != fy as the scene's pixel aspect
+    from render_jobs import compat
+
+    ref = compat.opencv_to_blender_camera(K, cTw, w, h)
+    d = cam.data
+    assert d.sensor_fit == ref["sensor_fit"] == "HORIZONTAL"
+    assert ref["shift_x"] == pytest.approx((w / 2 - cx) / w) and ref["shift_y"] == pytest.approx((cy - h / 2) * (fx / fy) / w)
+    got = (d.lens, d.sensor_width, d.shift_x, d.shift_y, scene.render.pixel_aspect_x, scene.render.pixel_aspect_y)
+    want = (ref["lens"], ref["sensor_width"], ref["shift_x"], ref["shift_y"], ref["pixel_aspect_x"], ref["pixel_aspect_y"])
+    assert got == pytest.approx(want, rel=1e-6, abs=1e-7)
     # and back: the Blender camera gives the same K and cTw
     K2, cTw2, w2, h2 = camera.camera_to_opencv(cam, scene)
     assert (w2, h2) == (w, h)
@@ -61,3 +71,9 @@ def test_conversion_function_pure():
     np.testing.assert_allclose(M[:3, 1], [0, -1, 0])
     assert p["lens"] == pytest.approx(400 * 36 / 200)
     assert p["shift_x"] == pytest.approx(0.0) and p["shift_y"] == pytest.approx(0.0)
+    assert (p["resolution_x"], p["resolution_y"], p["sensor_fit"]) == (200, 160, "HORIZONTAL")
+    # the renderer's checks hold in the add-on too: no skew, positive focal lengths
+    with pytest.raises(ValueError, match="skew"):
+        camera.opencv_to_blender([[400.0, 2.0, 100.0], [0, 400.0, 80.0], [0, 0, 1]], np.eye(4), 200, 160)
+    with pytest.raises(ValueError, match="positive focal"):
+        camera.opencv_to_blender([[0.0, 0, 100.0], [0, 400.0, 80.0], [0, 0, 1]], np.eye(4), 200, 160)
