@@ -15,7 +15,6 @@ hoi_core/data/format.py and docs/dataset-format.md.
 """
 from __future__ import annotations
 
-import json
 import os
 from dataclasses import dataclass, field
 from functools import cached_property
@@ -139,8 +138,11 @@ class Frame:
             raise InputError(f"{self.dir}: frame folder not found")
         self.annotations = _load_json(os.path.join(self.dir, fmt.ANNOTATIONS_JSON))
         self.scene = _load_json(os.path.join(self.dir, fmt.SCENE_JSON))
+        av_list = self.annotations.get("views") if isinstance(self.annotations, dict) else None
+        if not isinstance(av_list, list):
+            raise InputError(f"{os.path.join(self.dir, fmt.ANNOTATIONS_JSON)}: needs a 'views' list (one entry per view)")
         views = []
-        for i, av in enumerate(self.annotations["views"]):
+        for i, av in enumerate(av_list):
             vdir = os.path.join(self.dir, "views", fmt.view_name(i))
             views.append(View(vdir, i, _load_json(os.path.join(vdir, fmt.CAMERA_JSON)), av))
         self.views = views
@@ -249,12 +251,6 @@ def _apply(T, p):
 
 
 def _load_json(path):
-    try:
-        with open(path, encoding="utf-8") as f:
-            return json.load(f)
-    except FileNotFoundError:
-        raise InputError(f"{path}: not found") from None
-    except ValueError as e:
-        raise InputError(f"{path}: not valid JSON: {e}") from None
-    except RecursionError:
-        raise InputError(f"{path}: not valid JSON: nested too deeply") from None
+    """The layer's one JSON reader (:func:`hoi_core.data.frames.read_json`): an InputError naming the
+    file when it is missing, unreadable, not UTF-8, not JSON or nested too deeply."""
+    return frames.read_json(path, os.path.basename(os.fspath(path)))

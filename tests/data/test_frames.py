@@ -223,3 +223,15 @@ def test_sdf_bank_templates_read_meshes_through_the_one_reader(tmp_path):
     (d / fmt.OBJECT_PLY).write_bytes((d / fmt.OBJECT_PLY).read_bytes().replace(b"float x", b"float128 x"))
     with pytest.raises(InputError, match="object.ply: header line .*float128"):
         read_templates([root], "train")
+
+
+def test_frame_object_errors_name_the_file(tmp_path):
+    _frame(tmp_path, "a", ann={"hand": {}}, scene={})                     # no "views"
+    with pytest.raises(InputError, match="a/annotations.json: needs a 'views' list"):
+        Frame(str(tmp_path), "a")
+    _frame(tmp_path, "b", ann={"views": []})                              # no scene.json
+    with pytest.raises(InputError, match="b/scene.json: missing"):
+        Frame(str(tmp_path), "b")
+    _frame(tmp_path, "c", ann=b"\xff", scene={})
+    with pytest.raises(InputError, match="c/annotations.json: not valid JSON"):
+        Frame(str(tmp_path), "c")
