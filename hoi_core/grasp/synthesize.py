@@ -28,8 +28,12 @@ Pipeline of :func:`synthesize_grasps` (object frame ``o`` throughout, metres):
    **ranking** (all goals passed first, then the static goals, then simulation displacement,
    penetration and contact) and a **diverse selection** (no two selected grasps with wrists
    closer than 1.5 cm and 25°).
+
+The parts live in :mod:`~hoi_core.grasp.init` (step 2), :mod:`~hoi_core.grasp.proxy` (zones,
+reduced model, hand proxy, object points), :mod:`~hoi_core.grasp.objective` (step 3: the named
+weights of :class:`~hoi_core.grasp.objective.GraspObjective`) and :mod:`~hoi_core.grasp.select`
+(step 4's back-off, ranking and selection); this module runs the search and re-exports them.
 """
-from __future__ import annotations
 from __future__ import annotations
 
 import time
