@@ -275,3 +275,17 @@ def test_renderer_mesh_loader_refuses_the_same_meshes(example):
     np.savez(path.parent / "hand.npz", vertices=np.zeros((10, 3), np.float32), faces=np.array([[0, 1, 99]], np.int32))
     with pytest.raises(build.BuildError, match="out of range"):
         build.load_mesh(str(path.parent / "hand.npz"))
+
+
+def test_spec_codec_and_primitives_are_vendored_with_spec():
+    """The npz codec and the stdlib geometry split out of spec.py travel with it into the Blender
+    extension (tools/build_extension.py follows spec's imports, lazy ones included)."""
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[2] / "tools" / "build_extension.py"
+    mod_spec = importlib.util.spec_from_file_location("build_extension_for_test", path)
+    tool = importlib.util.module_from_spec(mod_spec)
+    mod_spec.loader.exec_module(tool)
+    needed, _notes = tool.vendored_modules(["hoi_core.scene.spec"])
+    assert {"hoi_core.scene.spec", "hoi_core.scene.npz", "hoi_core.scene.primitives", "hoi_core.atomic"} <= needed
