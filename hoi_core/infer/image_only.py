@@ -31,6 +31,7 @@ import numpy as np
 
 from hoi_core.errors import HoiError, InputError
 from hoi_core.data.frames import ViewData, load_view, view_names
+from hoi_core.geometry.transforms import is_rigid
 
 OBJECT_MODES = ("hull", "resolver", "resolver+svho")
 DEFAULT_OBJECT_MODE = "hull"   # chosen by measurement, docs/estimate.md
@@ -43,10 +44,8 @@ class HandNotFound(HoiError):
 # ---------------------------------------------------------------------------------------------
 # inputs
 
-def _rigid_ok(T, tol=1e-4) -> bool:
-    R = T[:3, :3]
-    return (np.allclose(R @ R.T, np.eye(3), atol=tol) and abs(np.linalg.det(R) - 1) < tol
-            and np.allclose(T[3], [0, 0, 0, 1], atol=1e-9))
+def _rigid_ok(T) -> bool:
+    return is_rigid(T)  # the one rigid check (hoi_core.geometry.transforms, RIGID_TOL)
 
 
 def check_cameras(views: list[ViewData]) -> None:

@@ -8,6 +8,7 @@ import math
 import numpy as np
 
 from hoi_core.errors import HoiError, InputError
+from hoi_core.geometry.transforms import axis_angle_to_matrix
 from hoi_core.scene import spec as S
 
 RIGS = ("dexycb", "obman")
@@ -16,14 +17,8 @@ RIGS = ("dexycb", "obman")
 # small numpy geometry
 
 
-def _rotvec_to_matrix(r) -> np.ndarray:
-    r = np.asarray(r, np.float64)
-    th = float(np.linalg.norm(r))
-    if th < 1e-12:
-        return np.eye(3)
-    k = r / th
-    Kx = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
-    return np.eye(3) + math.sin(th) * Kx + (1 - math.cos(th)) * Kx @ Kx
+#: axis-angle (3,) → rotation 3×3: the toolkit's one Rodrigues (the same operations as the copy it replaces)
+_rotvec_to_matrix = axis_angle_to_matrix
 
 
 def _matrix_to_rotvec(R) -> np.ndarray:
