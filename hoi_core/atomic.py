@@ -17,7 +17,8 @@ This module is the one home of that dance (field report D9; tests/test_one_copy.
 - folders: :func:`atomic_dir` (build a folder beside its destination, then rename it into place,
   replacing or merging into an existing one), :func:`staging_dir` and :func:`move_into` (stage
   files in a temporary folder, then move them into an existing folder), :func:`temp_dir` and
-  :func:`commit_dir` (a temporary folder filled elsewhere, renamed into place);
+  :func:`commit_dir` / :func:`swap_dir` (a temporary folder filled elsewhere, renamed into place,
+  refusing or replacing an existing one);
 - :func:`append_line` (one JSON line, atomic with respect to other appenders).
 """
 from __future__ import annotations
@@ -191,6 +192,29 @@ def commit_dir(tmp, path, what: str = "folder") -> None:
     os.replace(tmp, path)
 
 
+def swap_dir(tmp, path, old_prefix: str | None = None) -> None:
+    """Rename the complete temporary folder ``tmp`` to ``path``; a folder already at ``path`` is
+    first moved aside (to ``old_prefix`` + random beside it, default ``.<name>.old-``), put back if
+    the rename fails, and deleted only once the new folder is in place."""
+    path = os.path.abspath(os.fspath(path))
+    parent, name = os.path.split(path)
+    if not os.path.lexists(path):
+        os.replace(tmp, path)
+        return
+    old = tempfile.mkdtemp(prefix=old_prefix if old_prefix is not None else f".{name}.old-", dir=parent)
+    os.rmdir(old)
+    os.replace(path, old)
+    try:
+        os.replace(tmp, path)
+    except BaseException:
+        os.replace(old, path)  # put the old folder back
+        raise
+    try:
+        _remove(old)
+    except OSError:  # the new folder is in place; a leftover old one is only clutter
+        pass
+
+
 EXISTING = ("error", "replace", "merge")
 
 
@@ -227,13 +251,5 @@ def atomic_dir(path, existing: str = "error", prefix: str | None = None):
             commit_dir(tmp, path)
         elif existing == "merge":
             move_into(tmp, path)
-        else:  # replace: move the old folder aside, the new one in, then delete the old one
-            old = tempfile.mkdtemp(prefix=prefix + "old-", dir=parent)  # a leftover looks like the temporary
-            os.rmdir(old)
-            os.replace(path, old)
-            try:
-                os.replace(tmp, path)
-            except BaseException:
-                os.replace(old, path)  # put the old folder back
-                raise
-            _remove(old)
+        else:  # replace: the old folder aside, the new one in, then the old one deleted
+            swap_dir(tmp, path, old_prefix=prefix + "old-")  # a leftover looks like the temporary

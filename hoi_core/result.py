@@ -50,7 +50,6 @@ from __future__ import annotations
 import json
 import os
 import shutil
-import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -475,14 +474,7 @@ def atomic_dir(out_dir: Path, overwrite: bool):
     tmp = Path(atomic.temp_dir(parent, prefix=f".{out_dir.name}.tmp-"))
 
     def commit():
-        old = None
-        if out_dir.exists():
-            old = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.old-", dir=parent))
-            os.rmdir(old)
-            os.replace(out_dir, old)
-        os.replace(tmp, out_dir)
-        if old is not None:
-            shutil.rmtree(old, ignore_errors=True)
+        atomic.swap_dir(tmp, out_dir)  # an existing (empty or overwritten) folder is replaced
 
     return tmp, commit
 

@@ -89,3 +89,15 @@ def test_staging_dir_and_move_into(tmp_path):
     assert [os.path.basename(p) for p in written] == ["old", "z.bin", "frame.json"]  # renamed ones last
     assert sorted(os.listdir(dst)) == ["frame.json", "old", "z.bin"] and os.listdir(dst / "old") == []
     assert sorted(os.listdir(tmp_path)) == ["dst"]  # the stage is removed with what was left in it
+
+
+def test_commit_dir_and_swap_dir(tmp_path):
+    a = atomic.temp_dir(tmp_path, ".a-")
+    open(os.path.join(a, "x"), "w").write("1")
+    atomic.commit_dir(a, tmp_path / "out")
+    b = atomic.temp_dir(tmp_path, ".b-")
+    with pytest.raises(FileExistsError, match="frame folder already exists"):
+        atomic.commit_dir(b, tmp_path / "out", what="frame folder")
+    open(os.path.join(b, "y"), "w").write("2")
+    atomic.swap_dir(b, tmp_path / "out")
+    assert os.listdir(tmp_path / "out") == ["y"] and sorted(os.listdir(tmp_path)) == ["out"]
