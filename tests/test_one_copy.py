@@ -64,6 +64,21 @@ def _functions(tree):
             yield node
 
 
+def _sources(folders, homes, test_modules: bool = True):
+    """(relative path, source, ast) of every file under ``folders`` except the ``homes``."""
+    for rel, p in _files(folders, test_modules):
+        if rel not in homes:
+            yield (rel, *_tree(p))
+
+
+def _leaf_functions(src, tree):
+    """(function node, its source) of the functions that hold no nested function (a nested one is
+    judged on its own)."""
+    for fn in _functions(tree):
+        if not any(f is not fn for f in _functions(fn)):
+            yield fn, ast.get_source_segment(src, fn) or ""
+
+
 def _called_names(node) -> set[str]:
     out = set()
     for n in ast.walk(node):
@@ -93,10 +108,8 @@ def _rename_calls(tree):
 
 def test_atomic_renames_only_in_hoi_core_atomic():
     bad = []
-    for rel, p in _files(PRODUCT + ("tools", "bench")):
-        if rel in ATOMIC_HOME:
-            continue
-        bad += [f"{rel}:{n.lineno}: {ast.unparse(n)}" for n in _rename_calls(_tree(p)[1])]
+    for rel, _, tree in _sources(PRODUCT + ("tools", "bench"), ATOMIC_HOME):
+        bad += [f"{rel}:{n.lineno}: {ast.unparse(n)}" for n in _rename_calls(tree)]
     _report(bad, "a temporary file or folder renamed into place outside hoi_core/atomic.py")
 
 
@@ -107,15 +120,8 @@ _SELF_PRODUCT = re.compile(r"\b(\w+)\s*@\s*\1\b|\b(\w+)\.dot\(\s*\2\s*\)|matmul\
 
 def test_rodrigues_only_in_transforms():
     bad = []
-    for rel, p in _files(EVERYWHERE, test_modules=False):
-        if rel in ROTATION_HOMES:
-            continue
-        src, tree = _tree(p)
-        for fn in _functions(tree):
-            body = ast.get_source_segment(src, fn) or ""
-            inner = [f for f in _functions(fn) if f is not fn]
-            if inner:  # judge nested functions on their own
-                continue
+    for rel, src, tree in _sources(EVERYWHERE, ROTATION_HOMES, test_modules=False):
+        for fn, body in _leaf_functions(src, tree):
             if "sin(" in body and "cos(" in body and _SELF_PRODUCT.search(body):
                 bad.append(f"{rel}:{fn.lineno}: def {fn.name} (Rodrigues: sin, cos and K @ K)")
             elif re.fullmatch(r"_?(rodrigues|axis_angle_to_matrix)", fn.name):
@@ -130,10 +136,7 @@ _UP_CROSS = re.compile(r"cross\(\s*\w+\s*,\s*(up\b|[\[(]\s*0(\.0)?\s*,\s*0(\.0)?
 
 def test_look_at_only_in_transforms_and_spec():
     bad = []
-    for rel, p in _files(EVERYWHERE):
-        if rel in LOOK_AT_HOMES:
-            continue
-        src, tree = _tree(p)
+    for rel, src, tree in _sources(EVERYWHERE, LOOK_AT_HOMES):
         for fn in _functions(tree):
             if fn.name.lower().startswith(("look_at", "_look_at", "lookat")):
                 if not any(c.lower().startswith(("look_at", "lookat")) for c in _called_names(fn)):
@@ -152,12 +155,8 @@ _RTR = re.compile(r"\b(\w+)\.T\s*@\s*\1\b|\b(\w+)\s*@\s*\2\.T\b")
 
 def test_rigid_check_only_in_transforms_and_spec():
     bad = []
-    for rel, p in _files(PRODUCT):
-        if rel in RIGID_HOMES:
-            continue
-        src, tree = _tree(p)
-        for fn in _functions(tree):
-            body = ast.get_source_segment(src, fn) or ""
+    for rel, src, tree in _sources(PRODUCT, RIGID_HOMES):
+        for fn, body in _leaf_functions(src, tree):
             if _RTR.search(body) and "eye(3)" in body and ("allclose" in body or "abs(" in body):
                 bad.append(f"{rel}:{fn.lineno}: def {fn.name} (R^T R against I: use transforms.is_rigid)")
     _report(bad, "a rigid-matrix check with its own tolerance outside hoi_core/geometry/transforms.py")
@@ -179,10 +178,7 @@ def test_grid_centre_and_side_only_in_grid_py():
 
     centre, side = tuple(float(c) for c in grid.HAND_GRID_CENTER), float(grid.HAND_GRID_SIDE)
     bad = []
-    for rel, p in _files(PRODUCT):
-        if rel in GRID_HOME:
-            continue
-        tree = _tree(p)[1]
+    for rel, _, tree in _sources(PRODUCT, GRID_HOME):
         for n in ast.walk(tree):
             if isinstance(n, (ast.Tuple, ast.List)) and len(n.elts) == 3:
                 if tuple(_number(e) for e in n.elts) == centre:
@@ -208,10 +204,7 @@ def test_mask_labels_only_in_format_py():
     """A dict of the class names to numbers (``{"hand": 1, "object": 2, ...}``) or a ``keep=(1, 2)``
     default re-types hoi_core.data.format.LABELS."""
     bad = []
-    for rel, p in _files(PRODUCT):
-        if rel in LABEL_HOME:
-            continue
-        tree = _tree(p)[1]
+    for rel, _, tree in _sources(PRODUCT, LABEL_HOME):
         for n in ast.walk(tree):
             if isinstance(n, ast.Dict):
                 keys = {k.value for k in n.keys if isinstance(k, ast.Constant) and isinstance(k.value, str)}
