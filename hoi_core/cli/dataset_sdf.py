@@ -61,7 +61,7 @@ def register(sub) -> None:
 
 
 def run_sdf(args) -> int:
-    from hoi_core.geometry.dataset_sdf import process_dataset
+    from hoi_core.data.sdf import process_dataset
 
     rep = process_dataset(args.dir, res=args.res, trunc=args.trunc, sign=args.sign,
                           overwrite=args.overwrite, progress=True)
@@ -74,7 +74,7 @@ def run_sdf(args) -> int:
 
 def run_samples(args) -> int:
     from hoi_core.geometry.sdf_samples import process_dataset
-    from hoi_core.train.datasets import list_frames
+    from hoi_core.data.frames import list_frames
 
     rep = process_dataset(list_frames(args.dir, None if args.split == "all" else args.split), n=args.n,
                           overwrite=args.overwrite, progress=True)

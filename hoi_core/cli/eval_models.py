@@ -84,7 +84,7 @@ def register(sub):
 
 
 def cmd_ae(args) -> int:
-    from hoi_core.infer.evaluation import eval_ae
+    from hoi_core.eval.svho import eval_ae
     eval_ae(args.dataset, args.out, args.ae_hand, args.ae_object, None if args.split == "all" else args.split,
             args.max_frames, args.res, "near", args.samples, args.seed)
     return 0
@@ -99,13 +99,13 @@ def cmd_multiview(args) -> int:
     if args.samples < 1000:
         raise InputError(f"--samples {args.samples}: use at least 1000 (the protocol uses 30000)")
     if methods == ("svho",) and wrists == ("gt",):
-        from hoi_core.infer.evaluation import eval_multiview
+        from hoi_core.eval.svho import eval_multiview
         from hoi_core.models.weights import path as shipped
         eval_multiview(args.dataset, args.checkpoint or shipped("svho"), args.out, args.repeats, args.max_views,
                        _list(args.fusion), _list(args.align or "gf,hand-frame"), split, args.max_frames, args.res,
                        args.samples, args.seed, view_counts=_counts(args.view_counts))
         return 0
-    from hoi_core.infer.evaluation_estimate import ALIGNS, eval_multiview_estimate
+    from hoi_core.eval.estimate import ALIGNS, eval_multiview_estimate
     eval_multiview_estimate(args.dataset, args.out, methods, wrists, args.repeats, _counts(args.view_counts), args.max_views,
                             _list(args.align) if args.align else ALIGNS, split, args.max_frames, args.samples,
                             args.seed, svho_checkpoint=args.checkpoint, segmenter=args.segmenter,
@@ -126,7 +126,7 @@ def _counts(spec):
 
 def cmd_ihoi(args) -> int:
     from hoi_core.errors import InputError
-    from hoi_core.infer.evaluation_ihoi import eval_ihoi
+    from hoi_core.eval.ihoi import eval_ihoi
     if args.samples < 1000:
         raise InputError(f"--samples {args.samples}: use at least 1000 (the protocol uses 30000)")
     ckpts = {}
