@@ -13,6 +13,7 @@ import sys
 
 
 def register(sub) -> None:
+    from hoi_core.cli import jsonout
     from hoi_core.cli.main import group
 
     g = group(sub, "dataset", "inspect and post-process rendered datasets")
@@ -27,6 +28,7 @@ def register(sub) -> None:
     p.add_argument("--sign", choices=("auto", "parity", "winding"), default="auto",
                    help="inside test (default auto: ray parity if watertight, else winding number)")
     p.add_argument("--overwrite", action="store_true", help="recompute frames that already have the file")
+    jsonout.add(p)
     p.set_defaults(func=run_sdf)
 
     p = g.add_parser("sdf-samples", help="exact object SDF samples per frame in the hand frame (iHOI targets)",
@@ -39,6 +41,7 @@ def register(sub) -> None:
     p.add_argument("--n", type=positive_int, default=20000, help="samples per frame (default 20000)")
     p.add_argument("--split", default="all", help="only frames of this split (default all)")
     p.add_argument("--overwrite", action="store_true", help="recompute frames that already have the file")
+    jsonout.add(p)
     p.set_defaults(func=run_samples)
 
     p = g.add_parser("sdf-bank", help="synthetic hand/object TSDFs for autoencoder training (no rendering)",
@@ -57,6 +60,7 @@ def register(sub) -> None:
     p.add_argument("--template-split", default="train", help="split of the template frames (default train)")
     p.add_argument("--shard", default="0/1", metavar="i/n", help="write only samples with index %% n == i")
     p.add_argument("--no-progress", action="store_true")
+    jsonout.add(p)
     p.set_defaults(func=run_bank)
 
 
@@ -65,8 +69,7 @@ def run_sdf(args) -> int:
 
     rep = process_dataset(args.dir, res=args.res, trunc=args.trunc, sign=args.sign,
                           overwrite=args.overwrite, progress=True)
-    print(f"sdf_{args.res}: {rep['done']} written, {rep['skipped']} already done, "
-          f"{len(rep['failed'])} failed (of {rep['frames']} frames)")
+    _emit(args, rep, args.dir, f"sdf_{args.res}")
     for fid, reason in rep["failed"][:20]:
         print(f"  failed {fid}: {reason}", file=sys.stderr)
     return 1 if rep["failed"] else 0
@@ -78,8 +81,7 @@ def run_samples(args) -> int:
 
     rep = process_dataset(list_frames(args.dir, None if args.split == "all" else args.split), n=args.n,
                           overwrite=args.overwrite, progress=True)
-    print(f"sdf_samples_{args.n}: {rep['done']} written, {rep['skipped']} already done, "
-          f"{len(rep['failed'])} failed (of {rep['frames']} frames)")
+    _emit(args, rep, args.dir, f"sdf_samples_{args.n}")
     for fid, reason in rep["failed"][:20]:
         print(f"  failed {fid}: {reason}", file=sys.stderr)
     return 1 if rep["failed"] else 0
@@ -94,8 +96,24 @@ def run_bank(args) -> int:
     st = BankSettings(res=args.res, categories=cats, template_split=args.template_split,
                       templates=tuple(args.templates))
     rep = build_bank(args.out, args.n, seed=args.seed, settings=st, shard=(k, m), progress=not args.no_progress)
-    print(f"sdf bank: {rep['written']} written, {rep['skipped']} already done, {len(rep['failed'])} failed "
-          f"(shard {k}/{m} of {rep['n']} samples)")
+    from hoi_core.cli import jsonout
+    jsonout.emit(args, {"out": str(args.out), "written": rep["written"], "skipped": rep["skipped"],
+                        "failed": len(rep["failed"]),
+                        "failures": [{"id": sid, "reason": str(reason)} for sid, reason in rep["failed"]],
+                        "shard": [k, m], "n": rep["n"]},
+                 f"sdf bank: {rep['written']} written, {rep['skipped']} already done, {len(rep['failed'])} failed "
+                 f"(shard {k}/{m} of {rep['n']} samples)")
     for sid, reason in rep["failed"][:20]:
         print(f"  failed {sid}: {reason}", file=sys.stderr)
     return 1 if rep["failed"] else 0
+
+
+def _emit(args, rep: dict, out, name: str) -> None:
+    """The per-frame jobs' summary: written, already done, failed (of the frames), or its --json object."""
+    from hoi_core.cli import jsonout
+
+    jsonout.emit(args, {"out": str(out), "file": f"{name}.npz", "written": rep["done"], "skipped": rep["skipped"],
+                        "failed": len(rep["failed"]), "frames": rep["frames"],
+                        "failures": [{"id": fid, "reason": str(reason)} for fid, reason in rep["failed"]]},
+                 f"{name}: {rep['done']} written, {rep['skipped']} already done, "
+                 f"{len(rep['failed'])} failed (of {rep['frames']} frames)")

@@ -15,6 +15,8 @@ FIX_INSTALL = "run `make venv` (or `pip install -e . -c constraints.txt`) in the
 def register(sub) -> None:
     p = sub.add_parser("doctor", help="check versions, devices, EXR I/O and a tiny Blender render")
     p.add_argument("--no-render", action="store_true", help="skip the bpy Cycles test render")
+    from hoi_core.cli import jsonout
+    jsonout.add(p)
     p.set_defaults(func=run)
 
 
@@ -120,6 +122,9 @@ def run(args) -> int:
     for name, ok, msg in rows:
         broken += not ok
         print(f"{'ok ' if ok else 'BAD'} {name:<{width}}  {msg}")
+    from hoi_core.cli import jsonout
+    jsonout.emit(args, {"ok": not broken, "problems": broken,
+                        "checks": [{"name": name, "ok": ok, "message": msg} for name, ok, msg in rows]})
     if broken:
         print(f"{broken} problem(s) found", file=sys.stderr)
         return 1

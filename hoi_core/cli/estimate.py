@@ -5,6 +5,7 @@ from __future__ import annotations
 from hoi_core.cli.args import positive_int
 
 import json
+from pathlib import Path
 
 
 def register(sub):
@@ -33,6 +34,8 @@ def register(sub):
     p.add_argument("--split", default="test")
     p.add_argument("--max-frames", type=positive_int, default=None)
     p.add_argument("--out", default=None, help="folder for views2d.json")
+    from hoi_core.cli import jsonout
+    jsonout.add(p)
     p.set_defaults(func=cmd_eval_views2d)
 
 
@@ -47,16 +50,18 @@ def _run_args(args):
 
 
 def cmd_segmenter(args) -> int:
+    from hoi_core.cli.train import report
     from hoi_core.train.views2d import train_segmenter
     r = train_segmenter(args.dataset, args.out, crop=args.crop, **_run_args(args))
-    print(f"checkpoint: {r['checkpoint']} (step {r['step']})")
+    report(args, r)
     return 0
 
 
 def cmd_keypoints(args) -> int:
+    from hoi_core.cli.train import report
     from hoi_core.train.views2d import train_keypoints
     r = train_keypoints(args.dataset, args.out, **_run_args(args))
-    print(f"checkpoint: {r['checkpoint']} (step {r['step']})")
+    report(args, r)
     return 0
 
 
@@ -69,5 +74,11 @@ def cmd_eval_views2d(args) -> int:
     r = eval_views2d(args.dataset, args.segmenter or shipped_path("segmenter"),
                      args.keypoints or shipped_path("keypoints"), out=args.out,
                      split=None if args.split == "all" else args.split, max_frames=args.max_frames, quiet=True)
+    if args.json:
+        from hoi_core.cli import jsonout
+        from hoi_core.cli.eval import plain
+        jsonout.emit(args, plain({**r, "out": None if args.out is None else str(args.out),
+                                  "file": None if args.out is None else str(Path(args.out) / "views2d.json")}))
+        return 0
     print(json.dumps(r, indent=1))
     return 0

@@ -36,6 +36,8 @@ def register(sub) -> None:
     p.add_argument("--out", default=None, help="write the JSON here (a CSV with one row per sample "
                                                "is written beside it for folders); default: print")
     p.add_argument("--csv", default=None, help="CSV path (default: --out with .csv)")
+    from hoi_core.cli import jsonout
+    jsonout.add(p)
     p.set_defaults(func=run_meshes)
 
 
@@ -54,6 +56,7 @@ def run_meshes(args) -> int:
     res = evaluate_paths(pred, gt, part=part, align=args.align, n=args.samples, seed=args.seed,
                          interaction=args.interaction)
     text = json.dumps(res, indent=2)
+    csv_path = None
     if args.out:
         out = Path(args.out)
         if out.parent and not out.parent.exists():
@@ -62,11 +65,12 @@ def run_meshes(args) -> int:
 
         atomic.write_text(out, text + "\n")       # nothing half-written, no temporary left behind
         if res["mode"] == "folders" or args.csv:
-            write_csv(res, args.csv or out.with_suffix(".csv"))
+            csv_path = write_csv(res, args.csv or out.with_suffix(".csv"))
     else:
-        print(text)
+        if not args.json:
+            print(text)
         if args.csv:
-            write_csv(res, args.csv)
+            csv_path = write_csv(res, args.csv)
     n_fail = len(res.get("failures", []))
     if n_fail:
         print(f"{n_fail} failure(s): " + "; ".join(
@@ -76,4 +80,24 @@ def run_meshes(args) -> int:
     # `hoi dataset check` does for problems: a script must not read an empty table as success
     n_parts = 2 if part == "both" else 1
     nothing = n_fail and (res["mode"] == "pair" or n_fail >= res.get("n", 0) * n_parts)
+    from hoi_core.cli import jsonout
+    # the headline figures (the per-sample rows of folders are in --out and the CSV)
+    jsonout.emit(args, plain({k: v for k, v in res.items() if k != "samples"}
+                             | {"out": args.out, "csv": None if csv_path is None else str(csv_path)}))
     return 1 if nothing else 0
+
+
+def plain(obj):
+    """``obj`` for a ``--json`` summary: NaN and infinities as null (strict JSON), numpy scalars and arrays
+    as numbers and lists, tuples as lists."""
+    import math
+
+    if isinstance(obj, dict):
+        return {k: plain(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [plain(v) for v in obj]
+    if hasattr(obj, "tolist") and not isinstance(obj, (str, bytes)):
+        return plain(obj.tolist())
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return None
+    return obj

@@ -10,6 +10,7 @@ def _list(s: str) -> tuple:
 
 
 def register(sub):
+    from hoi_core.cli import jsonout
     from hoi_core.cli.main import group
     g = group(sub, "eval", "evaluate reconstructions (Chamfer cm², F-score) under published protocols")
     p = g.add_parser("ae", help="autoencoder table (SVHO Table 1): GT TSDF in, decoded TSDF out",
@@ -25,6 +26,7 @@ def register(sub):
                    help="output grid resolution, a multiple of 8 in 16..256 (default: the input's)")
     p.add_argument("--samples", type=positive_int, default=30000, help="surface samples per mesh (protocol: 30000)")
     p.add_argument("--seed", type=non_negative_int, default=0)
+    jsonout.add(p)
     p.set_defaults(func=cmd_ae)
     p = g.add_parser("multiview", help="1..8 random views, repeated; mean ± std (SVHO Fig. 5): image-only route and SVHO",
                      description="For 1..max-views views chosen at random per sample, repeated --repeats "
@@ -57,6 +59,7 @@ def register(sub):
     p.add_argument("--res", type=grid_res, default=None, help="output grid resolution, a multiple of 8 in 16..256")
     p.add_argument("--samples", type=positive_int, default=30000, help="surface samples per mesh (protocol: 30000)")
     p.add_argument("--seed", type=non_negative_int, default=0)
+    jsonout.add(p)
     p.set_defaults(func=cmd_multiview)
     p = g.add_parser("ihoi", help="iHOI protocol (object in the hand frame, no alignment): hand sources, ablations, SVHO",
                      description="Object CD (cm²), F@5mm, F@10mm in the hand frame without alignment (iHOI) for "
@@ -80,14 +83,29 @@ def register(sub):
     p.add_argument("--samples", type=positive_int, default=24000,
                    help="surface samples per mesh (iHOI protocol: 24000, 2 × NUM_POINTS)")
     p.add_argument("--seed", type=non_negative_int, default=0)
+    jsonout.add(p)
     p.set_defaults(func=cmd_ihoi)
 
 
 def cmd_ae(args) -> int:
     from hoi_core.eval.svho import eval_ae
-    eval_ae(args.dataset, args.out, args.ae_hand, args.ae_object, None if args.split == "all" else args.split,
-            args.max_frames, args.res, "near", args.samples, args.seed)
+    s = eval_ae(args.dataset, args.out, args.ae_hand, args.ae_object, None if args.split == "all" else args.split,
+                args.max_frames, args.res, "near", args.samples, args.seed)
+    _emit(args, "ae", s, ("frames", "columns", "table", "seconds"))
     return 0
+
+
+def _emit(args, name: str, summary: dict, keys, suffixes=("md", "csv", "json")) -> None:
+    """With --json: the files written and the summary's table (``keys`` of what the evaluation returned, the
+    object of its NAME.json); the human output is the table the evaluation prints."""
+    from pathlib import Path
+
+    from hoi_core.cli import jsonout
+    from hoi_core.cli.eval import plain
+
+    if args.json:
+        files = [str(Path(args.out) / f"{name}.{s}") for s in suffixes]
+        jsonout.emit(args, plain({"out": str(args.out), "files": files, **{k: summary.get(k) for k in keys}}))
 
 
 def cmd_multiview(args) -> int:
@@ -101,16 +119,19 @@ def cmd_multiview(args) -> int:
     if methods == ("svho",) and wrists == ("gt",):
         from hoi_core.eval.svho import eval_multiview
         from hoi_core.models.weights import path as shipped
-        eval_multiview(args.dataset, args.checkpoint or shipped("svho"), args.out, args.repeats, args.max_views,
-                       _list(args.fusion), _list(args.align or "gf,hand-frame"), split, args.max_frames, args.res,
-                       args.samples, args.seed, view_counts=_counts(args.view_counts))
+        s = eval_multiview(args.dataset, args.checkpoint or shipped("svho"), args.out, args.repeats, args.max_views,
+                           _list(args.fusion), _list(args.align or "gf,hand-frame"), split, args.max_frames, args.res,
+                           args.samples, args.seed, view_counts=_counts(args.view_counts))
+        _emit(args, "multiview", s, ("frames", "repeats", "columns", "rows", "plot", "checkpoint", "seconds"),
+              ("md", "csv", "json") + (("png",) if s.get("plot") else ()))
         return 0
     from hoi_core.eval.estimate import ALIGNS, eval_multiview_estimate
-    eval_multiview_estimate(args.dataset, args.out, methods, wrists, args.repeats, _counts(args.view_counts), args.max_views,
-                            _list(args.align) if args.align else ALIGNS, split, args.max_frames, args.samples,
-                            args.seed, svho_checkpoint=args.checkpoint, segmenter=args.segmenter,
-                            keypoints=args.keypoints, resolver=args.resolver, ablation=not args.no_ablation,
-                            oracle_2d_px=args.oracle_2d)
+    s = eval_multiview_estimate(args.dataset, args.out, methods, wrists, args.repeats, _counts(args.view_counts),
+                                args.max_views, _list(args.align) if args.align else ALIGNS, split, args.max_frames,
+                                args.samples, args.seed, svho_checkpoint=args.checkpoint, segmenter=args.segmenter,
+                                keypoints=args.keypoints, resolver=args.resolver, ablation=not args.no_ablation,
+                                oracle_2d_px=args.oracle_2d)
+    _emit(args, "multiview_estimate", s, ("frames", "repeats", "columns", "rows", "models", "seconds"))
     return 0
 
 
@@ -136,7 +157,8 @@ def cmd_ihoi(args) -> int:
         if name in ckpts:
             raise InputError(f"--checkpoint {item}: the name {name!r} is used twice")
         ckpts[name] = path
-    eval_ihoi(args.dataset, args.out, ckpts or None, _list(args.hand), _counts(args.view_counts) or [1], args.per_frame,
-              None if args.split == "all" else args.split, args.max_frames, not args.no_carve, not args.no_svho,
-              not args.no_refine, args.res, args.samples, args.seed)
+    s = eval_ihoi(args.dataset, args.out, ckpts or None, _list(args.hand), _counts(args.view_counts) or [1],
+                  args.per_frame, None if args.split == "all" else args.split, args.max_frames, not args.no_carve,
+                  not args.no_svho, not args.no_refine, args.res, args.samples, args.seed)
+    _emit(args, "ihoi", s, ("frames", "per_frame", "columns", "rows", "models", "seconds"))
     return 0

@@ -39,6 +39,8 @@ def register(sub) -> None:
                    help="--method ghop with --object: the category the prior is conditioned on (default: "
                         "unconditional); with --category that category is used")
     p.add_argument("--sds-steps", type=positive_int, default=None, help="--method ghop: SDS steps per candidate (default 50)")
+    from hoi_core.cli import jsonout
+    jsonout.add(p)
     p.set_defaults(func=run)
 
 
@@ -116,6 +118,14 @@ def run(args) -> int:
 
     _write_all(args.out, write)
     n_ok = sum(g.quality["passes_goals"] for g in grasps)
+    if args.json:
+        from hoi_core.cli import jsonout
+        jsonout.emit(args, {"out": args.out, "summary": os.path.join(args.out, "grasps.json"), "method": args.method,
+                            "object": {"category": obj.category, "id": obj.id}, "n": len(grasps),
+                            "passing": int(n_ok),
+                            "grasps": [{"rank": g.rank, "folder": f"grasp_{g.rank:02d}", "init": g.init,
+                                        "quality": g.quality} for g in grasps]})
+        return 0
     print(f"wrote {len(grasps)} grasps of {obj.category} {obj.id} to {args.out} ({n_ok} pass all goals)")
     for g in grasps:
         q = g.quality

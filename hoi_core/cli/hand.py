@@ -27,6 +27,8 @@ def register(sub):
     p.add_argument("--mano", type=Path, default=None,
                    help="use this MANO_RIGHT.pkl/MANO_LEFT.pkl instead of the built-in hand")
     p.add_argument("--out", type=Path, required=True, help="output mesh: .glb, .obj or .ply")
+    from hoi_core.cli import jsonout
+    jsonout.add(p)
     p.set_defaults(func=run_export)
 
 
@@ -83,5 +85,9 @@ def run_export(args):
     with atomic.open_write(jpath, "w", fsync=False) as jf:
         jf.write(json.dumps(meta, indent=1))
         atomic.write_with(out, lambda tmp: mesh.export(tmp, file_type=ext[1:]), fsync=False)
-    print(f"wrote {out} ({len(v)} vertices, {len(faces)} faces) and {jpath}")
+    from hoi_core.cli import jsonout
+    jsonout.emit(args, {"mesh": str(out), "params": str(jpath), "model": model_name, "side": args.side,
+                        "pose": args.pose, "vertices": int(len(v)), "faces": int(len(faces)),
+                        "watertight": meta["watertight"]},
+                 f"wrote {out} ({len(v)} vertices, {len(faces)} faces) and {jpath}")
     return 0

@@ -36,6 +36,11 @@ def guard(args):
         _state["stdout"] = None
 
 
+def quiet_rank() -> None:
+    """A process that leaves the summary to another (rank > 0 of a data-parallel run): nothing to emit."""
+    _state["emitted"] = True
+
+
 def emit(args, obj: dict, text: str | None = None, file=None) -> None:
     """The summary: ``obj`` as one JSON line with ``--json``, else ``text`` (when given)."""
     if getattr(args, "json", False):

@@ -16,9 +16,12 @@ def register(sub) -> None:
     p.add_argument("--n", type=positive_int, default=5, help="objects per category")
     p.add_argument("--seed", type=non_negative_int, default=0)
     p.add_argument("--out", required=True, help="output folder")
+    from hoi_core.cli import jsonout
+    jsonout.add(p)
     p.set_defaults(func=run_sample)
 
     p = g.add_parser("list", help="list the procedural categories and their size ranges")
+    jsonout.add(p)
     p.set_defaults(func=run_list)
 
     p = g.add_parser("repair", help="load a user mesh, repair it to a closed surface, normalise, save")
@@ -30,6 +33,7 @@ def register(sub) -> None:
     p.add_argument("--remesh", default="auto", choices=["auto", "always", "never"])
     p.add_argument("--res", type=remesh_res, default=96,
                    help=f"voxels along the longest side when remeshing ({REMESH_RES[0]}..{REMESH_RES[1]}, default 96)")
+    jsonout.add(p)
     p.set_defaults(func=run_repair)
 
 
@@ -80,7 +84,11 @@ def run_sample(args) -> int:
                 "frame": "o: metres, +z up, resting on z=0, x-y bounding box centred",
                 "objects": entries}
     io.save_json(manifest, os.path.join(args.out, "manifest.json"))
-    print(f"wrote {len(objs)} objects to {args.out}")
+    from hoi_core.cli import jsonout
+    jsonout.emit(args, {"out": args.out, "manifest": os.path.join(args.out, "manifest.json"), "n": len(objs),
+                        "objects": [{"id": e["id"], "category": e["category"], "ply": e["ply"], "npz": e["npz"]}
+                                    for e in entries]},
+                 f"wrote {len(objs)} objects to {args.out}")
     return 0
 
 
@@ -88,6 +96,14 @@ def run_list(args) -> int:
     from hoi_core.objects import CATEGORIES, OBMAN_CATEGORIES
     from hoi_core.objects.procedural import RANGES
 
+    if args.json:
+        from hoi_core.cli import jsonout
+        jsonout.emit(args, {"categories": [
+            {"category": c, "split": "obman" if c in OBMAN_CATEGORIES else "unseen",
+             "longest_side_cm": [round(RANGES[c]["max"][0] * 100, 6), round(RANGES[c]["max"][1] * 100, 6)],
+             "shortest_side_cm": [round(RANGES[c]["min"][0] * 100, 6), round(RANGES[c]["min"][1] * 100, 6)]}
+            for c in CATEGORIES]})
+        return 0
     print(f"{'category':<16}{'split':<8}{'longest side (cm)':>20}{'shortest side (cm)':>20}")
     for c in CATEGORIES:
         r = RANGES[c]
@@ -113,6 +129,10 @@ def run_repair(args) -> int:
     else:
         written = list(io.save_object(obj, out).values())
     steps = "; ".join(obj.params["repair"]) or "nothing to repair"
-    print(f"{args.mesh}: {steps}; {len(obj.vertices)} vertices, {len(obj.faces)} faces, "
-          f"extent {[round(float(x), 4) for x in obj.extents]} m -> {', '.join(map(str, written))}")
+    from hoi_core.cli import jsonout
+    jsonout.emit(args, {"mesh": args.mesh, "repair": list(obj.params["repair"]), "vertices": len(obj.vertices),
+                        "faces": len(obj.faces), "extent_m": [float(x) for x in obj.extents],
+                        "written": [str(w) for w in written]},
+                 f"{args.mesh}: {steps}; {len(obj.vertices)} vertices, {len(obj.faces)} faces, "
+                 f"extent {[round(float(x), 4) for x in obj.extents]} m -> {', '.join(map(str, written))}")
     return 0

@@ -31,6 +31,8 @@ def register(sub) -> None:
     p.add_argument("--categories", default="", help="comma-separated object categories (default: all)")
     p.add_argument("--shard", default="0/1", metavar="i/n", help="write only objects with index %% n == i")
     p.add_argument("--no-progress", action="store_true")
+    from hoi_core.cli import jsonout
+    jsonout.add(p)
     p.set_defaults(func=run_bank)
 
     g = group(sub, "train", "train the models (P-VQ-VAE autoencoders, SVHO classifier, iHOI)")
@@ -68,7 +70,7 @@ def register(sub) -> None:
                    help="classifier-free guidance weight (0 = unconditional, 1 = conditional; default 2)")
     p.add_argument("--fit-steps", type=positive_int, default=300, help="Adam steps of the hand fit (default 300)")
     p.add_argument("--overwrite", action="store_true", help="replace a non-empty --out")
-    p.add_argument("--json", action="store_true", help="print the summary as one JSON object on stdout")
+    jsonout.add(p)
     p.set_defaults(func=run_sample)
 
 
@@ -105,7 +107,8 @@ def _setup(args) -> dict:
 def run_train_ae(args) -> int:
     from hoi_core.train.ghop import train_ghop_ae
     r = train_ghop_ae(args.bank, args.out, preset=args.config, **_setup(args))
-    print(f"checkpoint: {r['checkpoint']} (step {r['step']})")
+    from hoi_core.cli.train import report
+    report(args, r)
     return 0
 
 
@@ -118,7 +121,8 @@ def run_train(args) -> int:
         raise InputError(f"--ema {args.ema}: must be < 1")
     r = train_ghop(args.bank, args.ae, args.out, theta_jitter=args.theta_jitter, object_jitter=args.object_jitter,
                    ema=args.ema, **_setup(args))
-    print(f"checkpoint: {r['checkpoint']} (step {r['step']})")
+    from hoi_core.cli.train import report
+    report(args, r)
     return 0
 
 
@@ -131,8 +135,13 @@ def run_bank(args) -> int:
     st = GraspBankSettings(res=args.res, categories=cats, grasps=args.grasps)
     rep = build_grasp_bank(args.out, args.n, seed=args.seed, settings=st, shard=(k, m),
                            progress=not args.no_progress)
-    print(f"grasp bank: {rep['written']} objects written ({rep['samples']} grasps), {rep['skipped']} already "
-          f"done, {len(rep['failed'])} failed (shard {k}/{m} of {rep['n']} objects)")
+    from hoi_core.cli import jsonout
+    jsonout.emit(args, {"out": str(args.out), "written": rep["written"], "samples": rep["samples"],
+                        "skipped": rep["skipped"], "failed": len(rep["failed"]),
+                        "failures": [{"id": sid, "reason": str(reason)} for sid, reason in rep["failed"]],
+                        "shard": [k, m], "n": rep["n"]},
+                 f"grasp bank: {rep['written']} objects written ({rep['samples']} grasps), {rep['skipped']} already "
+                 f"done, {len(rep['failed'])} failed (shard {k}/{m} of {rep['n']} objects)")
     for sid, reason in rep["failed"][:20]:
         print(f"  failed {sid}: {reason}", file=sys.stderr)
     return 1 if rep["failed"] else 0

@@ -52,6 +52,8 @@ def register(sub) -> None:
     p.add_argument("--shard-size", type=positive_int, default=32, help="samples per shard file (default 32)")
     p.add_argument("--shard", default="0/1", metavar="i/n", help="write only shards with index %% n == i")
     p.add_argument("--no-progress", action="store_true")
+    from hoi_core.cli import jsonout
+    jsonout.add(p)
     p.set_defaults(func=run_hull_bank)
 
     t = group(sub, "train", "train the models (P-VQ-VAE autoencoders, SVHO classifier)")
@@ -73,6 +75,7 @@ def register(sub) -> None:
     p.add_argument("--device", type=torch_device, default="auto", help="auto (cuda if available), cpu, cuda")
     p.add_argument("--threads", type=non_negative_int, default=0, help="torch CPU threads (0 = torch's default)")
     p.add_argument("--quiet", action="store_true")
+    jsonout.add(p)
     p.set_defaults(func=run_train_resolver)
 
 
@@ -87,15 +90,19 @@ def run_hull_bank(args) -> int:
                           template_split=args.template_split, templates=tuple(args.templates))
     rep = build_hull_bank(args.out, args.n, seed=args.seed, settings=st, shard=(k, m), shard_size=args.shard_size,
                           progress=not args.no_progress)
-    print(f"hull bank: {rep['written']} shards written, {rep['skipped']} already done, {rep['redrawn']} samples "
-          f"redrawn, {len(rep['failed'])} failed (process {k}/{m}, {rep['shards']} shards, {rep['n']} samples)")
+    from hoi_core.cli import jsonout
+    jsonout.emit(args, {"out": str(args.out), "written": rep["written"], "skipped": rep["skipped"],
+                        "redrawn": rep["redrawn"], "failed": len(rep["failed"]),
+                        "failed_samples": [int(i) for i in rep["failed"]], "shard": [k, m], "shards": rep["shards"], "n": rep["n"]},
+                 f"hull bank: {rep['written']} shards written, {rep['skipped']} already done, {rep['redrawn']} samples "
+                 f"redrawn, {len(rep['failed'])} failed (process {k}/{m}, {rep['shards']} shards, {rep['n']} samples)")
     for sid in rep["failed"][:20]:
         print(f"  failed sample {sid} (see failures.jsonl)", file=sys.stderr)
     return 1 if rep["failed"] else 0
 
 
 def run_train_resolver(args) -> int:
-    from hoi_core.cli.train import _overrides, _threads, check_common
+    from hoi_core.cli.train import _overrides, _threads, check_common, report
     from hoi_core.train.resolver import train_resolver
 
     check_common(args)
@@ -103,5 +110,5 @@ def run_train_resolver(args) -> int:
     r = train_resolver(args.bank, args.out, preset=args.config, steps=args.steps, batch=args.batch, lr=args.lr,
                        seed=args.seed, resume=args.resume, ckpt_every=args.ckpt_every, log_every=args.log_every,
                        device=args.device, quiet=args.quiet, overrides=_overrides(args.set), val=args.val)
-    print(f"checkpoint: {r['checkpoint']} (step {r['step']})")
+    report(args, r)
     return 0

@@ -10,6 +10,7 @@
 """
 from __future__ import annotations
 
+from hoi_core.cli import jsonout
 from hoi_core.cli.main import group
 
 
@@ -19,9 +20,11 @@ def register(sub) -> None:
     p.add_argument("frame_dir", metavar="FRAME_DIR", help="a frame folder, e.g. DIR/frames/000000")
     p.add_argument("--out", required=True, metavar="RESULT_DIR", help="result folder to write")
     p.add_argument("--overwrite", action="store_true", help="replace RESULT_DIR if it is not empty")
+    jsonout.add(p)
     p.set_defaults(func=from_frame)
     p = g.add_parser("check", help="validate a result folder")
     p.add_argument("result_dir", metavar="RESULT_DIR")
+    jsonout.add(p)
     p.set_defaults(func=check)
     p = g.add_parser("texture", help="bake colour textures for the hand and object from the result's views",
                      description="UV-unwrap the hand and object (xatlas) and bake a colour texture for each from "
@@ -30,6 +33,7 @@ def register(sub) -> None:
     p.add_argument("--out", default=None, metavar="DIR", help="write here (default: replace RESULT_DIR in place)")
     p.add_argument("--size", type=int, default=1024, help="texture size in texels (default 1024)")
     p.add_argument("--overwrite", action="store_true", help="replace --out if it is not empty")
+    jsonout.add(p)
     p.set_defaults(func=texture)
     p = g.add_parser("export", help="export the hand and object as a textured glTF binary (.glb)",
                      description="Write the result's hand and object, in the world frame, as one glTF 2.0 binary "
@@ -38,6 +42,7 @@ def register(sub) -> None:
     p.add_argument("--out", required=True, metavar="FILE", help="the .glb file to write")
     p.add_argument("--format", default="glb", choices=["glb"], help="file format (glb)")
     p.add_argument("--frame", default="world", choices=["world", "hand"], help="coordinates (default world)")
+    jsonout.add(p)
     p.set_defaults(func=export)
 
 
@@ -47,7 +52,8 @@ def from_frame(args) -> int:
     r = result.from_frame(args.frame_dir)
     out = result.write_result(r, args.out, overwrite=args.overwrite)
     nh, no = len(r.hand.vertices), len(r.object.vertices)
-    print(f"wrote {out} (frame {r.id}: hand {nh} vertices, object {no} vertices, {len(r.views)} views)")
+    jsonout.emit(args, {"out": str(out), "id": r.id, "hand_vertices": nh, "object_vertices": no, "views": len(r.views)},
+                 f"wrote {out} (frame {r.id}: hand {nh} vertices, object {no} vertices, {len(r.views)} views)")
     return 0
 
 
@@ -56,8 +62,10 @@ def check(args) -> int:
 
     r = result.read_result(args.result_dir)
     parts = [p for p in ("hand", "object") if getattr(r, p) is not None]
-    print(f"ok: {args.result_dir} (id {r.id}; {', '.join(parts)}; {len(r.views)} views; "
-          f"{len(r.per_view)} per-view reconstructions)")
+    jsonout.emit(args, {"result_dir": args.result_dir, "valid": True, "id": r.id, "parts": parts,
+                        "views": len(r.views), "per_view": len(r.per_view)},
+                 f"ok: {args.result_dir} (id {r.id}; {', '.join(parts)}; {len(r.views)} views; "
+                 f"{len(r.per_view)} per-view reconstructions)")
     return 0
 
 
@@ -74,7 +82,10 @@ def texture(args) -> int:
     dest = Path(args.out) if args.out else Path(args.result_dir)
     result.write_result(out, dest, overwrite=args.overwrite or args.out is None)
     seen = ", ".join(f"{p} {s.seen_fraction:.0%} of texels seen" for p, s in stats.items())
-    print(f"wrote {dest}: {args.size}² textures ({seen}); unwrap {t['unwrap_s']:.2f} s, bake {t['bake_s']:.2f} s")
+    jsonout.emit(args, {"out": str(dest), "size": args.size,
+                        "seen_fraction": {p: s.seen_fraction for p, s in stats.items()},
+                        "unwrap_s": t["unwrap_s"], "bake_s": t["bake_s"]},
+                 f"wrote {dest}: {args.size}² textures ({seen}); unwrap {t['unwrap_s']:.2f} s, bake {t['bake_s']:.2f} s")
     return 0
 
 
@@ -84,5 +95,6 @@ def export(args) -> int:
 
     r = result.read_result(args.result_dir)
     n = write_glb(r, args.out, frame=args.frame)
-    print(f"wrote {args.out} ({n} meshes, {args.frame} frame)")
+    jsonout.emit(args, {"out": str(args.out), "meshes": n, "frame": args.frame},
+                 f"wrote {args.out} ({n} meshes, {args.frame} frame)")
     return 0

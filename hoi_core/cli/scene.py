@@ -31,10 +31,13 @@ def register(sub) -> None:
     p.add_argument("--no-table", action="store_true")
     p.add_argument("--grasp-quality", choices=("fast", "full"), default="fast")
     p.add_argument("--out", required=True, help="the scene.json to write (meshes go beside it)")
+    from hoi_core.cli import jsonout
+    jsonout.add(p)
     p.set_defaults(func=run_sample)
 
     c = g.add_parser("check", help="validate a SceneSpec file and the meshes it references")
     c.add_argument("scene", help="scene.json")
+    jsonout.add(c)
     c.set_defaults(func=run_check)
 
 
@@ -84,8 +87,12 @@ def run_sample(args) -> int:
         export_textures(spec, os.path.join(d, "textures"))
         atomic.move_into(tmp, d, rename={"scene.json": os.path.basename(out)})
     m = spec["meta"]
-    print(f"wrote {out}: {spec['object']['category']} ({spec['object']['id']}), {spec['hand']['side']} hand "
-          f"{m['placement']}, {len(spec['distractors'])} distractor(s), {len(spec['cameras'])} camera(s)")
+    from hoi_core.cli import jsonout
+    jsonout.emit(args, {"out": out, "seed": args.seed, "category": spec["object"]["category"],
+                        "object": spec["object"]["id"], "side": spec["hand"]["side"], "placement": m["placement"],
+                        "distractors": len(spec["distractors"]), "cameras": len(spec["cameras"])},
+                 f"wrote {out}: {spec['object']['category']} ({spec['object']['id']}), {spec['hand']['side']} hand "
+                 f"{m['placement']}, {len(spec['distractors'])} distractor(s), {len(spec['cameras'])} camera(s)")
     return 0
 
 
@@ -93,6 +100,9 @@ def run_check(args) -> int:
     from hoi_core.scene import spec as S
 
     s = S.load(args.scene, check_meshes=True)
-    print(f"{args.scene}: valid SceneSpec v{s['version']} ({len(s['cameras'])} cameras, "
-          f"{len(s['distractors'])} distractors)")
+    from hoi_core.cli import jsonout
+    jsonout.emit(args, {"scene": args.scene, "valid": True, "version": s["version"], "cameras": len(s["cameras"]),
+                        "distractors": len(s["distractors"])},
+                 f"{args.scene}: valid SceneSpec v{s['version']} ({len(s['cameras'])} cameras, "
+                 f"{len(s['distractors'])} distractors)")
     return 0

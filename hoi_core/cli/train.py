@@ -62,6 +62,8 @@ def trainer_options(p: argparse.ArgumentParser, steps: int, batch: int = 8, lr: 
     p.add_argument("--device", type=torch_device, default="auto", help="auto (cuda if available), cpu, cuda")
     p.add_argument("--threads", type=non_negative_int, default=0, help="torch CPU threads (0 = torch's default)")
     p.add_argument("--quiet", action="store_true")
+    from hoi_core.cli import jsonout
+    jsonout.add(p)
     if ddp:
         p.add_argument("--ddp", action="store_true",
                        help="data-parallel training, one process per worker: start the command with "
@@ -147,8 +149,7 @@ def cmd_ae(args) -> int:
                  resume=args.resume, ckpt_every=args.ckpt_every, log_every=args.log_every,
                  device=args.device, overrides=_overrides(args.set), quiet=args.quiet,
                  init=args.init, ddp=args.ddp)
-    if not r.get("rank"):
-        print(f"checkpoint: {r['checkpoint']} (step {r['step']})")
+    report(args, r)
     return 0
 
 
@@ -161,8 +162,7 @@ def cmd_svho(args) -> int:
                    resume=args.resume, ckpt_every=args.ckpt_every, log_every=args.log_every, device=args.device,
                    backbone=args.backbone, overrides=_overrides(args.set), jitter=args.jitter,
                    crop_jitter=args.crop_jitter, quiet=args.quiet, init=args.init, ddp=args.ddp)
-    if not r.get("rank"):
-        print(f"checkpoint: {r['checkpoint']} (step {r['step']})")
+    report(args, r)
     return 0
 
 
@@ -176,6 +176,43 @@ def cmd_ihoi(args) -> int:
                    overrides=_overrides(args.set), jitter=args.jitter, crop_jitter=args.crop_jitter,
                    theta_jitter=args.theta_jitter, wrist_rot_deg=args.wrist_rot_deg, wrist_trans=args.wrist_trans,
                    n_samples=args.samples, quiet=args.quiet, init=args.init, ddp=args.ddp)
-    if not r.get("rank"):
-        print(f"checkpoint: {r['checkpoint']} (step {r['step']})")
+    report(args, r)
     return 0
+
+
+def report(args, r: dict) -> None:
+    """A trainer's last line, ``checkpoint: PATH (step N)``, or with --json its object: the run folder, the
+    model, the steps done, the last logged training line of log.jsonl (step, losses, samples/s) and, where
+    the trainer validates, its last validation figures. Rank 0 of a data-parallel run reports alone."""
+    from pathlib import Path
+
+    from hoi_core.cli import jsonout
+
+    if r.get("rank"):
+        if args.json:
+            jsonout.quiet_rank()    # rank 0 prints the run's summary; the others print nothing
+        return
+    if not args.json:
+        print(f"checkpoint: {r['checkpoint']} (step {r['step']})")
+        return
+    from hoi_core.train.common import LOG
+
+    out = Path(args.out)
+    last = None
+    try:
+        with open(out / LOG) as f:
+            for line in f:
+                try:
+                    rec = json.loads(line)
+                except ValueError:
+                    continue
+                if isinstance(rec, dict) and "samples_per_s" in rec:   # a training line, not a validation one
+                    last = rec
+    except OSError:
+        pass
+    obj = {"out": str(out), "model": str(r["checkpoint"]), "steps": int(r["step"]), "last_log": last}
+    if "val" in r:
+        obj["val"] = r["val"]
+    from hoi_core.cli.eval import plain
+
+    jsonout.emit(args, plain(obj))

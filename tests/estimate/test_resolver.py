@@ -326,11 +326,24 @@ def test_cli_hull_bank_and_train(templates, tmp_path, capsys):
                               "--categories", "box", "--shard-size", "2", "--no-progress"])
     assert args.func(args) == 0
     assert "2 shards written" in capsys.readouterr().out
+    # --json (issue 17): the counts as one object; a second run finds both shards done
+    args = parser.parse_args(["dataset", "hull-bank", "--templates", str(templates), "--out", str(out), "--n", "3",
+                              "--seed", "1", "--res", str(RES), "--cameras", "2,3", "--size", "64,80",
+                              "--categories", "box", "--shard-size", "2", "--no-progress", "--json"])
+    assert args.func(args) == 0
+    doc = json.loads(capsys.readouterr().out)
+    assert doc == {"out": str(out), "written": 0, "skipped": 2, "redrawn": 0, "failed": 0, "failed_samples": [],
+                   "shard": [0, 1], "shards": 2, "n": 3}
     args = parser.parse_args(["train", "resolver", "--bank", str(out), "--out", str(tmp_path / "r"), "--config",
                               "tiny", "--set", f"res={RES}", "--steps", "3", "--batch", "1", "--val", "1",
-                              "--device", "cpu", "--quiet", "--ckpt-every", "3"])
+                              "--device", "cpu", "--quiet", "--ckpt-every", "3", "--json"])
     assert args.func(args) == 0
     assert (tmp_path / "r" / "model.safetensors").is_file()
+    doc = json.loads(capsys.readouterr().out)
+    log = [json.loads(x) for x in (tmp_path / "r" / "log.jsonl").read_text().splitlines()]
+    assert doc["out"] == str(tmp_path / "r") and doc["model"] == str(tmp_path / "r" / "model.safetensors")
+    assert doc["steps"] == 3 and doc["last_log"] == log[-2] and doc["last_log"]["step"] == 3   # the last training line
+    assert {"step": 3, **doc["val"]} == log[-1] and set(doc["val"]) >= {"val_l1", "val_iou"}   # its validation
     with pytest.raises(InputError, match="--cameras"):
         args = parser.parse_args(["dataset", "hull-bank", "--templates", str(templates), "--out", str(out),
                                   "--n", "3", "--cameras", "a,b"])

@@ -113,14 +113,29 @@ def _tiny_dataset(root, n_frames=3, n_views=3, size=64, seed=0):
     return root
 
 
-def test_trainers_learn_resume_exactly_and_evaluate(tmp_path):
-    from hoi_core.train.views2d import eval_views2d, train_keypoints, train_segmenter
+def _hoi_json(capsys, *argv) -> dict:
+    """``hoi ARGV`` (with --json): exit 0 and one JSON object on stdout."""
+    from hoi_core.cli.main import main
+    capsys.readouterr()
+    assert main([str(a) for a in argv]) == 0
+    out = capsys.readouterr().out.splitlines()
+    assert len(out) == 1, out
+    return json.loads(out[0])
+
+
+def test_trainers_learn_resume_exactly_and_evaluate(tmp_path, capsys):
+    from hoi_core.train.views2d import train_segmenter
     torch.set_num_threads(1)
     ds = _tiny_dataset(tmp_path / "ds")
     common = dict(preset="tiny", batch=4, lr=3e-3, seed=0, split="train", log_every=5, quiet=True)
-    r = train_segmenter(ds, tmp_path / "seg", steps=40, crop=64, ckpt_every=20, **common)
+    # the same runs through the CLI, with the --json summary (issue 17): run folder, model, steps, last losses
+    cli = ["--dataset", ds, "--config", "tiny", "--batch", 4, "--lr", 3e-3, "--seed", 0, "--split", "train",
+           "--log-every", 5, "--quiet", "--steps", 40, "--json"]
+    r = _hoi_json(capsys, "train", "segmenter", *cli, "--out", tmp_path / "seg", "--crop", 64, "--ckpt-every", 20)
     log = [json.loads(x) for x in (tmp_path / "seg" / "log.jsonl").read_text().splitlines()]
     assert log[-1]["loss"] < log[0]["loss"]
+    assert r == {"out": str(tmp_path / "seg"), "model": str(tmp_path / "seg" / "model.safetensors"), "steps": 40,
+                 "last_log": log[-1]}
     # resume: interrupted after 13 steps, resumed to 40 == 40 straight (same weights)
     train_segmenter(ds, tmp_path / "seg_a", steps=40, crop=64, ckpt_every=20, stop_after=13, **common)
     train_segmenter(ds, tmp_path / "seg_a", steps=40, crop=64, ckpt_every=20, resume=True,
@@ -128,10 +143,13 @@ def test_trainers_learn_resume_exactly_and_evaluate(tmp_path):
     from safetensors.torch import load_file
     a, b = load_file(str(tmp_path / "seg" / "model.safetensors")), load_file(str(tmp_path / "seg_a" / "model.safetensors"))
     assert a.keys() == b.keys() and all(torch.allclose(a[k], b[k], atol=1e-6) for k in a)
-    k = train_keypoints(ds, tmp_path / "kp", steps=40, ckpt_every=40, **common)
+    k = _hoi_json(capsys, "train", "keypoints", *cli, "--out", tmp_path / "kp", "--ckpt-every", 40)
     klog = [json.loads(x) for x in (tmp_path / "kp" / "log.jsonl").read_text().splitlines()]
     assert klog[-1]["loss"] < klog[0]["loss"]
-    res = eval_views2d(ds, r["checkpoint"], k["checkpoint"], split="train", quiet=True)
+    assert k["steps"] == 40 and k["last_log"]["step"] == 40 and k["last_log"]["loss"] == klog[-1]["loss"]
+    res = _hoi_json(capsys, "eval", "views2d", "--dataset", ds, "--segmenter", r["model"], "--keypoints", k["model"],
+                    "--split", "train", "--json")
+    assert res["out"] is None and res["file"] is None and isinstance(res["kp_visible_px"]["n"], int)
     assert res["views"] == 9 and set(res["iou"]) == {"background", "hand", "object", "distractor", "table"}
     assert 0.0 <= res["iou"]["table"] <= 1.0
 

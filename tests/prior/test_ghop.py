@@ -18,19 +18,37 @@ from hoi_core.models.ghop import GHOP, ObjectAE, VoxelShuffle, ghop_config
 @pytest.fixture(scope="module")
 def bank(tmp_path_factory):
     out = tmp_path_factory.mktemp("ghop") / "bank"
-    assert hoi(["dataset", "grasp-bank", "--out", str(out), "--n", "2", "--grasps", "3", "--res", "32",
-                "--categories", "bottle,can", "--no-progress"]) == 0
+    doc = _json_run(["dataset", "grasp-bank", "--out", str(out), "--n", "2", "--grasps", "3", "--res", "32",
+                     "--categories", "bottle,can", "--no-progress", "--json"])
+    assert doc == {"out": str(out), "written": 2, "samples": 6, "skipped": 0, "failed": 0, "failures": [],
+                   "shard": [0, 1], "n": 2}
     return out
+
+
+def _json_run(argv) -> dict:
+    """``hoi ARGV --json`` (in a module fixture, without capsys): exit 0, one JSON object on stdout (issue 17)."""
+    import contextlib
+    import io
+
+    buf = io.StringIO()
+    with contextlib.redirect_stdout(buf):
+        assert hoi(argv) == 0
+    lines = buf.getvalue().splitlines()
+    assert len(lines) == 1, lines
+    return json.loads(lines[0])
 
 
 @pytest.fixture(scope="module")
 def trained(bank, tmp_path_factory):
     d = tmp_path_factory.mktemp("ghop-runs")
-    assert hoi(["train", "ghop-ae", "--bank", str(bank), "--out", str(d / "ae"), "--config", "tiny",
-                "--steps", "40", "--log-every", "20", "--quiet"]) == 0
-    assert hoi(["train", "ghop", "--bank", str(bank), "--ae", str(d / "ae" / "model.safetensors"),
-                "--out", str(d / "prior"), "--steps", "20", "--log-every", "10", "--ckpt-every", "10",
-                "--quiet"]) == 0
+    doc = _json_run(["train", "ghop-ae", "--bank", str(bank), "--out", str(d / "ae"), "--config", "tiny",
+                     "--steps", "40", "--log-every", "20", "--quiet", "--json"])
+    log = [json.loads(x) for x in (d / "ae" / "log.jsonl").read_text().splitlines()]
+    assert doc == {"out": str(d / "ae"), "model": str(d / "ae" / "model.safetensors"), "steps": 40, "last_log": log[-1]}
+    doc = _json_run(["train", "ghop", "--bank", str(bank), "--ae", str(d / "ae" / "model.safetensors"),
+                     "--out", str(d / "prior"), "--steps", "20", "--log-every", "10", "--ckpt-every", "10",
+                     "--quiet", "--json"])
+    assert doc["steps"] == 20 and doc["last_log"]["step"] == 20 and doc["model"] == str(d / "prior" / "model.safetensors")
     return d
 
 

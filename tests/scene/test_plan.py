@@ -197,13 +197,18 @@ def test_shard_parsing():
 def test_scene_sample_cli(tmp_path, capsys):
     out = tmp_path / "s" / "scene.json"
     rc = hoi_main(["scene", "sample", "--seed", "5", "--cameras", "2", "--clutter", "1", "--width", "64",
-                   "--height", "64", "--category", "can", "--out", str(out)])
+                   "--height", "64", "--category", "can", "--out", str(out), "--json"])
     assert rc == 0
     s = spec.load(out, check_meshes=True)
     assert s["seed"] == 5 and len(s["cameras"]) == 2 and s["object"]["category"] == "can"
     assert len(s["distractors"]) + s["meta"]["clutter_unplaced"] == 1
-    assert "wrote" in capsys.readouterr().out
+    # --json (issue 17): one object on stdout, what the human line says
+    printed = capsys.readouterr().out.splitlines()
+    assert len(printed) == 1 and json.loads(printed[0]) == {
+        "out": str(out), "seed": 5, "category": "can", "object": s["object"]["id"], "side": s["hand"]["side"],
+        "placement": s["meta"]["placement"], "distractors": len(s["distractors"]), "cameras": 2}
     assert hoi_main(["scene", "check", str(out)]) == 0
+    assert capsys.readouterr().out.startswith(f"{out}: valid SceneSpec")
     # bad arguments: one clear line, exit 2, nothing written
     bad = tmp_path / "bad" / "scene.json"
     r = subprocess.run([sys.executable, "-m", "hoi_core", "scene", "sample", "--clutter", "3..1",

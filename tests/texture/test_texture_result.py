@@ -85,13 +85,18 @@ def test_cli_texture_and_export(tmp_path, capsys):
     tex = read_result(tmp_path / "tex")
     assert tex.hand.uv is not None and tex.object_texture.is_file()
     # in place (no --out) replaces the folder, keeping its view images
-    assert main(["result", "texture", str(folder), "--size", "64"]) == 0
+    assert main(["result", "texture", str(folder), "--size", "64", "--json"]) == 0
+    doc = json.loads(capsys.readouterr().out)        # --json (issue 17): one object, what the line says
+    assert doc["out"] == str(folder) and doc["size"] == 64 and set(doc["seen_fraction"]) == {"hand", "object"}
+    assert all(0 < f <= 1 for f in doc["seen_fraction"].values()) and doc["bake_s"] >= 0
     inplace = read_result(folder)
     assert inplace.object.uv is not None and all(v.image.is_file() for v in inplace.views)
     assert main(["result", "export", str(tmp_path / "tex"), "--out", str(tmp_path / "a.glb")]) == 0
     assert set(read_glb(tmp_path / "a.glb")) == {"hand", "object"}
     # an untextured result exports with flat materials
-    assert main(["result", "export", str(folder), "--frame", "hand", "--out", str(tmp_path / "b.glb")]) == 0
+    capsys.readouterr()
+    assert main(["result", "export", str(folder), "--frame", "hand", "--out", str(tmp_path / "b.glb"), "--json"]) == 0
+    assert json.loads(capsys.readouterr().out) == {"out": str(tmp_path / "b.glb"), "meshes": 2, "frame": "hand"}
     # bad input: a non-.glb name, a missing folder
     capsys.readouterr()
     assert main(["result", "export", str(folder), "--out", str(tmp_path / "c.obj")]) == 2

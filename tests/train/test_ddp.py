@@ -76,8 +76,8 @@ def ae_runs(fake_dataset, tmp_path_factory):
     straight = torchrun(*ae, "--out", root / "ddp", "--steps", 4)
     resumed = [*ae, "--out", root / "resumed", "--quiet"]
     torchrun(*resumed, "--steps", 2)
-    torchrun(*resumed, "--steps", 4, "--resume")
-    return {"root": root, "stdout": straight.stdout}
+    resumed_json = torchrun(*resumed, "--steps", 4, "--resume", "--json").stdout
+    return {"root": root, "stdout": straight.stdout, "resumed_json": resumed_json}
 
 
 def test_two_processes_train_the_autoencoder_of_one(ae_runs):
@@ -108,6 +108,11 @@ def test_ddp_resume_continues_the_run_exactly(ae_runs):
         a, b = load_file(str(ddp / name)), load_file(str(resumed / name))
         assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a), name
     assert [r["l1"] for r in logs(ddp)] == [r["l1"] for r in logs(resumed)]
+    # --json (issue 17): rank 0 alone prints the run's summary, one object on stdout
+    lines = ae_runs["resumed_json"].splitlines()
+    assert len(lines) == 1, lines
+    assert json.loads(lines[0]) == {"out": str(resumed), "model": str(resumed / "model.safetensors"), "steps": 4,
+                                    "last_log": logs(resumed)[-1]}
 
 
 def test_two_processes_train_svho_and_ihoi_of_one(fake_dataset, ae_runs, tmp_path):
@@ -122,17 +127,20 @@ def test_two_processes_train_svho_and_ihoi_of_one(fake_dataset, ae_runs, tmp_pat
                     device="cpu", quiet=True)["checkpoint"]
     ae_o = ae_runs["root"] / "one" / "model.safetensors"
     kw = dict(steps=3, batch=4, lr=3e-3, seed=2, split="all", ckpt_every=3, log_every=1, device="cpu", quiet=True)
-    torchrun("train", "svho", "--dataset", fake_dataset, "--ae-hand", ae_h, "--ae-object", ae_o, "--out",
-             tmp_path / "svho2", "--config", "tiny", "--steps", 3, "--batch", 4, "--lr", 3e-3, "--seed", 2, "--split",
-             "all", "--ckpt-every", 3, "--log-every", 1, "--device", "cpu", "--crop-jitter", 0.1, "--quiet", "--ddp")
+    p = torchrun("train", "svho", "--dataset", fake_dataset, "--ae-hand", ae_h, "--ae-object", ae_o, "--out",
+                 tmp_path / "svho2", "--config", "tiny", "--steps", 3, "--batch", 4, "--lr", 3e-3, "--seed", 2, "--split",
+                 "all", "--ckpt-every", 3, "--log-every", 1, "--device", "cpu", "--crop-jitter", 0.1, "--quiet", "--ddp",
+                 "--json")
+    assert [json.loads(x)["steps"] for x in p.stdout.splitlines()] == [3]     # --json: rank 0's summary alone
     train_svho(fake_dataset, ae_h, ae_o, tmp_path / "svho1", preset="tiny", crop_jitter=0.1, **kw)
     assert_same_losses(tmp_path / "svho1", tmp_path / "svho2", LOSS_KEYS["svho"], rtol=1e-3)
     SVHO.load(tmp_path / "svho2" / "model.safetensors")
 
     # fresh SDF sample files (600 per frame): rank 0 computes them while rank 1 waits
-    torchrun("train", "ihoi", "--dataset", fake_dataset, "--out", tmp_path / "ihoi2", "--config", "tiny", "--steps", 3,
-             "--batch", 4, "--lr", 3e-3, "--seed", 2, "--split", "all", "--ckpt-every", 3, "--log-every", 1,
-             "--device", "cpu", "--samples", 600, "--quiet", "--ddp")
+    p = torchrun("train", "ihoi", "--dataset", fake_dataset, "--out", tmp_path / "ihoi2", "--config", "tiny",
+                 "--steps", 3, "--batch", 4, "--lr", 3e-3, "--seed", 2, "--split", "all", "--ckpt-every", 3,
+                 "--log-every", 1, "--device", "cpu", "--samples", 600, "--quiet", "--ddp", "--json")
+    assert [json.loads(x)["model"] for x in p.stdout.splitlines()] == [str(tmp_path / "ihoi2" / "model.safetensors")]
     train_ihoi(fake_dataset, tmp_path / "ihoi1", preset="tiny", n_samples=600, **kw)
     assert_same_losses(tmp_path / "ihoi1", tmp_path / "ihoi2", LOSS_KEYS["ihoi"], rtol=1e-4)
     _, meta = IHOI.load(tmp_path / "ihoi2" / "model.safetensors")

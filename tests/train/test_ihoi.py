@@ -125,10 +125,17 @@ def test_reconstruct_and_eval_through_the_cli(hoi, fake_dataset, ihoi_ckpt, tmp_
                "--out", tmp_path / "r3") == 2
     assert hoi("reconstruct", frame, "--carve", "--out", tmp_path / "r4") == 2
     ev = tmp_path / "ev"
+    capsys.readouterr()
     assert hoi("eval", "ihoi", "--dataset", fake_dataset, "--checkpoint", f"joints={ihoi_ckpt}", "--hand", "gt,noisy",
                "--view-counts", "1,2", "--per-frame", "1", "--split", "all", "--no-svho", "--samples", "1000",
-               "--out", ev) == 0
+               "--out", ev, "--json") == 0
     summary = json.loads((ev / "ihoi.json").read_text())
+    from hoi_core.cli.eval import plain
+    printed = capsys.readouterr().out.splitlines()
+    assert len(printed) == 1             # --json: one object on stdout (the table went to stderr)
+    doc = json.loads(printed[0])
+    assert doc["files"] == [str(ev / f"ihoi.{s}") for s in ("md", "csv", "json")]
+    assert doc["rows"] == plain(summary["rows"]) and doc["columns"] == summary["columns"] and doc["per_frame"] == 1
     keys = {(r["method"], r["hand"], r["views"]) for r in summary["rows"]}
     assert {("joints", "gt", 1), ("joints", "noisy", 1), ("joints", "gt", 2), ("joints+hull", "gt", 2)} <= keys
     for r in summary["rows"]:

@@ -142,7 +142,13 @@ def test_eval_multiview_oracle_2d_reaches_the_geometric_bound(rendered, tmp_path
     out = tmp_path / "ev"
     assert main(["eval", "multiview", "--dataset", str(ds), "--split", "all", "--method", "image-only,svho",
                  "--oracle-2d", "1.0", "--view-counts", "2,8", "--repeats", "1", "--samples", "2000",
-                 "--out", str(out)]) == 0
+                 "--out", str(out), "--json"]) == 0
+    printed = capsys.readouterr().out.splitlines()        # --json: one object (the tables went to stderr)
+    assert len(printed) == 1 and "NaN" not in printed[0]
+    doc = json.loads(printed[0])
+    assert doc["files"] == [str(out / f"multiview_estimate.{s}") for s in ("md", "csv", "json")]
+    assert len(doc["rows"]) == len(json.loads((out / "multiview_estimate.json").read_text(),
+                                              parse_constant=float)["rows"]) and doc["repeats"] == 1
     rows = {(r["method"], r["align"], r["views"]): r for r in csv.DictReader(open(out / "multiview_estimate.csv"))}
     r8 = rows[("image-only (estimate wrist)", "world", "8")]
     assert float(r8["hand_mpjpe_mm_mean"]) < 5.0

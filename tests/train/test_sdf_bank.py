@@ -129,13 +129,15 @@ def test_bank_errors(bank, templates, tmp_path):
                    progress=False)
 
 
-def test_bank_cli(templates, tmp_path):
+def test_bank_cli(templates, tmp_path, capsys):
     from hoi_core.cli.main import main
 
     out = tmp_path / "cli"
     assert main(["dataset", "sdf-bank", "--out", str(out), "--templates", str(templates), "--n", "2",
-                 "--res", str(RES), "--categories", "ball", "--no-progress"]) == 0
+                 "--res", str(RES), "--categories", "ball", "--no-progress", "--json"]) == 0
     assert len((out / "index.jsonl").read_text().splitlines()) == 2
+    assert json.loads(capsys.readouterr().out) == {"out": str(out), "written": 2, "skipped": 0, "failed": 0,
+                                                    "failures": [], "shard": [0, 1], "n": 2}   # --json (issue 17)
     assert main(["dataset", "sdf-bank", "--out", str(out), "--templates", str(templates), "--n", "2",
                  "--res", str(RES), "--shard", "x"]) == 2
 
