@@ -13,7 +13,7 @@
 """
 from __future__ import annotations
 
-from hoi_core.cli.args import parse_shard as parse_shard_text, positive_int
+from hoi_core.cli.args import in_shard, parse_shard as parse_shard_text, positive_int
 
 import json
 import os
@@ -228,7 +228,7 @@ def render_job(root: str, shard: tuple[int, int] = (0, 1), device: str = "auto",
     i, n = shard
     frames = load_plan(root)
     # shard by the frame's job index (plan.json of a sharded plan may list only some frames)
-    mine = [fr for k, fr in enumerate(frames) if int(fr.get("index", k)) % n == i]
+    mine = [fr for k, fr in enumerate(frames) if in_shard(fr.get("index", k), shard)]
     if frames_only is not None:
         planned = {fr["id"] for fr in frames}
         missing = [f for f in frames_only if f not in planned]

@@ -125,6 +125,13 @@ def parse_shard(text) -> tuple[int, int]:
     return i, n
 
 
+def in_shard(index: int, shard) -> bool:
+    """Whether the item with job index ``index`` belongs to ``shard`` (``(i, n)`` from
+    :func:`parse_shard`; ``None``: every item): ``index % n == i``. The one selection rule (planner,
+    renderer, banks): shards are disjoint and together cover every index."""
+    return shard is None or int(index) % shard[1] == shard[0]
+
+
 
 class _Renamed(argparse.Action):
     """The old spelling of a renamed option: stores into the new option's ``dest`` and says once, on

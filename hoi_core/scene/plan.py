@@ -92,10 +92,10 @@ def parse_shard(text) -> tuple[int, int] | None:
 
 
 def shard_frames(n_frames: int, shard) -> list[int]:
-    if shard is None:
-        return list(range(n_frames))
-    i, n = shard
-    return [k for k in range(n_frames) if k % n == i]
+    """The job indices of ``shard``'s frames (``hoi_core.cli.args.in_shard``; None: all)."""
+    from hoi_core.cli.args import in_shard
+
+    return [k for k in range(n_frames) if in_shard(k, shard)]
 
 
 class _Lock:

@@ -51,6 +51,7 @@ from pathlib import Path
 import numpy as np
 
 from hoi_core.errors import HoiError, InputError
+from hoi_core.cli.args import in_shard
 from hoi_core.geometry.transforms import axis_angle_to_matrix
 from hoi_core import atomic
 from hoi_core.data.frames import read_json as _read_json
@@ -341,7 +342,7 @@ def build_hull_bank(out, n: int, seed: int = 0, settings: HullBankSettings | Non
     templates = _Templates(st)
     arrays = builtin_arrays("right")
     n_shards = (int(n) + shard_size - 1) // shard_size
-    mine = [k for k in range(n_shards) if k % m_proc == k_proc]
+    mine = [k for k in range(n_shards) if in_shard(k, (k_proc, m_proc))]
     todo = [k for k in mine if not shard_path(root, k).is_file()]
     rep = {"n": int(n), "shards": n_shards, "written": 0, "skipped": len(mine) - len(todo), "redrawn": 0,
            "failed": []}
