@@ -95,14 +95,15 @@ def _report(offenders, what):
 # ------------------------------------------------------------------------------------- atomic writes
 
 def _rename_calls(tree):
-    """``os.replace(…)``, ``os.rename(…)`` and ``<path>.rename(…)`` calls (str.replace has two
-    arguments and is not an ``os`` attribute, so it is not counted)."""
+    """``os.replace(…)``, ``os.rename(…)`` and ``<path>.rename(…)`` / ``<path>.replace(…)`` calls
+    (``str.replace`` takes two arguments, a ``Path``'s one)."""
     for n in ast.walk(tree):
         if isinstance(n, ast.Call) and isinstance(n.func, ast.Attribute):
             f = n.func
             if isinstance(f.value, ast.Name) and f.value.id == "os" and f.attr in ("replace", "rename", "renames"):
                 yield n
-            elif f.attr == "rename" and len(n.args) == 1:
+            elif f.attr in ("rename", "replace") and len(n.args) == 1 and not n.keywords and not (
+                    isinstance(f.value, ast.Name) and f.value.id == "dataclasses"):
                 yield n
 
 
@@ -234,9 +235,10 @@ def _rigid(T):
     return np.allclose(R.T @ R, np.eye(3), atol=1e-5)
 def save(tmp, path):
     os.replace(tmp, path)
+    (path / "a.tmp").replace(path / "a")
 '''
     tree = ast.parse(src)
-    assert len(list(_rename_calls(tree))) == 1
+    assert len(list(_rename_calls(tree))) == 2
     fns = {f.name: ast.get_source_segment(src, f) for f in _functions(tree)}
     assert _SELF_PRODUCT.search(fns["rodrigues"]) and not _SELF_PRODUCT.search(fns["look_at"])
     assert _UP_CROSS.search(fns["look_at"]) and _RTR.search(fns["_rigid"])

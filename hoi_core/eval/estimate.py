@@ -253,18 +253,17 @@ def _evaluate_subset(est, vdata, p2d, subset, wrist, gt, methods, aligns, n, see
 
 
 def _write(out, rows, dataset, frames, repeats, est, seed, aligns, seconds, quiet) -> dict:
+    from hoi_core import atomic
     from hoi_core.models.checkpoint import atomic_write_text
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    tmp = out / ".multiview_estimate.csv.tmp"
-    with open(tmp, "w", newline="") as f:
+    with atomic.open_write(out / "multiview_estimate.csv", "w", newline="") as f:
         w = csv.writer(f)
         w.writerow(["method", "align", "views", "frames", "failures"]
                    + [f"{c}_{s}" for c in COLUMNS for s in ("mean", "std")])
         for r in rows:
             w.writerow([r["method"], r["align"], r["views"], r["frames"], r["failures"]]
                        + [f"{x:.6g}" for pair in zip(r["mean"], r["std"]) for x in pair])
-    tmp.replace(out / "multiview_estimate.csv")
     md = [f"Multi-view evaluation, image-only route and SVHO: {len(frames)} frames of {dataset}, {repeats} repeats "
           "of random view subsets per view count, mean ± std over repeats; failures = (frame, repeat) samples "
           "where the method produced nothing (left out of the means). Models: "

@@ -189,17 +189,16 @@ def _fmt(x, d=3):
 
 
 def _write(out, rows, dataset, frames, checkpoints, per_frame, seed, seconds, quiet, n_samples) -> dict:
+    from hoi_core import atomic
     from hoi_core.models.checkpoint import atomic_write_text
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    tmp = out / ".ihoi.csv.tmp"
-    with open(tmp, "w", newline="") as f:
+    with atomic.open_write(out / "ihoi.csv", "w", newline="") as f:
         w = csv.writer(f)
         w.writerow(["method", "hand", "views", "n", "failures"] + [f"{c}_{s}" for c in COLUMNS for s in ("mean", "median")])
         for r in rows:
             w.writerow([r["method"], r["hand"], r["views"], r["n"], r["failures"]]
                        + [f"{x:.6g}" for pair in zip(r["mean"], r["median"]) for x in pair])
-    tmp.replace(out / "ihoi.csv")
     md = [f"iHOI protocol (object in the hand frame, no alignment; {n_samples} samples per mesh): {len(frames)} frames of {dataset}, "
           f"{per_frame} seeded view subset(s) per frame and view count. Mean (median) over samples; failures are "
           "samples with no output (left out of the means). Models: "

@@ -155,15 +155,15 @@ def eval_ae(dataset, out, ae_hand=None, ae_object=None, split: str | None = "tes
     md = "\n".join(lines) + "\n"
     header = (f"P-VQ-VAE autoencoding, {len(frames)} frames of {dataset} (split {split}), input {in_res}³, "
               f"output {int(res or in_res)}³, alignment hand-frame, {n_samples} surface samples.\n\n")
+    from hoi_core import atomic
     from hoi_core.models.checkpoint import atomic_write_text
     atomic_write_text(out / "ae.md", header + md)
-    with open(out / "ae.csv.tmp", "w", newline="") as f:
+    with atomic.open_write(out / "ae.csv", "w", newline="") as f:
         w = csv.writer(f)
         w.writerow(["model"] + COLUMN_NAMES)
         for k, v in table.items():
             w.writerow([k] + [f"{x:.6g}" for x in v])
         w.writerow(["paper Table 1 (ObMan)"] + PAPER_TABLE1)
-    (out / "ae.csv.tmp").replace(out / "ae.csv")
     summary = {"frames": len(frames), "table": table, "columns": COLUMN_NAMES, "seconds": time.perf_counter() - t0}
     atomic_write_text(out / "ae.json", json.dumps(summary, indent=1, allow_nan=True))
     if not quiet:
@@ -242,14 +242,14 @@ def eval_multiview(dataset, checkpoint, out, repeats: int = 6, max_views: int = 
                          "frames": len(next(iter(reps.values())))})
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
+    from hoi_core import atomic
     from hoi_core.models.checkpoint import atomic_write_text
-    with open(out / "multiview.csv.tmp", "w", newline="") as f:
+    with atomic.open_write(out / "multiview.csv", "w", newline="") as f:
         w = csv.writer(f)
         w.writerow(["fusion", "align", "views", "frames"] + [f"{c}_{s}" for c in COLUMN_NAMES for s in ("mean", "std")])
         for r in rows:
             w.writerow([r["fusion"], r["align"], r["views"], r["frames"]]
                        + [f"{x:.6g}" for pair in zip(r["mean"], r["std"]) for x in pair])
-    (out / "multiview.csv.tmp").replace(out / "multiview.csv")
     md = [f"SVHO multi-view evaluation: {len(frames)} frames of {dataset} (split {split}), {repeats} repeats "
           f"of random view subsets per view count, mean ± std over repeats; checkpoint {checkpoint}.", ""]
     for align in aligns:
@@ -298,8 +298,10 @@ def plot_multiview(rows, path: Path, aligns, fusions):
             ax.grid(alpha=0.3)
             ax.legend(fontsize=7)
     fig.tight_layout()
-    tmp = path.with_name(path.stem + ".tmp.png")
-    fig.savefig(tmp, dpi=110)
-    plt.close(fig)
-    tmp.replace(path)
+    from hoi_core import atomic
+
+    try:
+        atomic.write_with(path, lambda tmp: fig.savefig(tmp, dpi=110, format="png"))
+    finally:
+        plt.close(fig)
     return path
