@@ -24,6 +24,7 @@ import traceback
 from hoi_core import progress as progress_lines
 from hoi_core.data import format as fmt
 from hoi_core.scene import spec as spec_mod
+from hoi_core.scene import textures
 from render_jobs import build, compat, passes, writer
 
 
@@ -72,43 +73,18 @@ def ensure_dataset_json(root: str) -> None:
                        f"writes version {fmt.VERSION}; render into a new folder (readers still read version {v!r})")
 
 
-def texture_refs(spec: dict) -> set[str]:
-    refs = set()
-    mats = [spec["hand"]["material"], spec["object"]["material"]] + [d["material"] for d in spec["distractors"]]
-    if spec.get("table"):
-        mats.append(spec["table"]["material"])
-    for m in mats:
-        t = m.get("texture")
-        if t and t.get("kind") == "image" and t.get("image"):
-            refs.add(t["image"])
-    if spec["world"].get("image"):
-        refs.add(spec["world"]["image"])
-    return refs
+#: the pictures a spec names (hoi_core.scene.textures, the planner's rule too)
+texture_refs = textures.texture_refs
 
 
 def ensure_textures(spec: dict, tex_dir: str) -> None:
     """Export missing ``skimage:<name>`` pictures to ``tex_dir/<name>.png`` when scikit-image is
-    importable (the project venv). Inside a stock Blender the files must come from ``hoi plan``."""
-    missing = [r for r in texture_refs(spec) if r.startswith("skimage:")
-               and not os.path.isfile(os.path.join(tex_dir, r.split(":", 1)[1] + ".png"))]
-    if not missing:
-        return
+    importable (the project venv), with the planner's exporter (hoi_core.scene.textures). Inside a
+    stock Blender the files must come from ``hoi plan``."""
     try:
-        import numpy as np
-        import skimage.data
+        textures.export_skimage_textures(spec, tex_dir, lambda path, img: writer.write_png(path, img, srgb=True))
     except ImportError:
         return  # build.resolve_image raises a clear error naming the missing file
-    os.makedirs(tex_dir, exist_ok=True)
-    for ref in missing:
-        name = ref.split(":", 1)[1]
-        img = np.asarray(getattr(skimage.data, name)())
-        if img.dtype == bool:
-            img = img.astype(np.uint8) * 255
-        elif img.dtype != np.uint8:
-            img = np.clip(img.astype(np.float64) / max(float(img.max()), 1e-9) * 255, 0, 255).astype(np.uint8)
-        if img.ndim == 2:
-            img = np.repeat(img[..., None], 3, axis=2)
-        writer.write_png(os.path.join(tex_dir, name + ".png"), np.ascontiguousarray(img[..., :3]), srgb=True)
 
 
 class Progress:

@@ -150,37 +150,11 @@ def frame_is_planned(out_dir: str, fid: str) -> bool:
 
 
 def export_textures(spec: dict, tex_dir: str) -> list[str]:
-    """Write every ``skimage:<name>`` picture the spec uses to ``tex_dir/<name>.png`` (once)."""
-    refs = set()
-    mats = [spec["hand"]["material"], spec["object"]["material"]] + [d["material"] for d in spec["distractors"]]
-    if spec.get("table"):
-        mats.append(spec["table"]["material"])
-    for m in mats:
-        t = m.get("texture")
-        if t and t.get("kind") == "image":
-            refs.add(t["image"])
-    if spec["world"].get("image"):
-        refs.add(spec["world"]["image"])
-    written = []
-    for ref in sorted(refs):
-        name = ref.split(":", 1)[1]
-        dst = os.path.join(tex_dir, f"{name}.png")
-        if os.path.exists(dst):
-            continue
-        import numpy as np
-        import skimage.data
-        from PIL import Image
+    """Write every ``skimage:<name>`` picture the spec uses to ``tex_dir/<name>.png`` (once;
+    :func:`hoi_core.scene.textures.export_skimage_textures`, the renderer's exporter too)."""
+    from hoi_core.scene.textures import export_skimage_textures
 
-        img = np.asarray(getattr(skimage.data, name)())
-        if img.dtype == bool:
-            img = img.astype(np.uint8) * 255
-        if img.ndim == 2:
-            img = np.repeat(img[:, :, None], 3, axis=2)
-        img = np.ascontiguousarray(img[:, :, :3].astype(np.uint8))
-        os.makedirs(tex_dir, exist_ok=True)
-        atomic.write_with(dst, lambda tmp: Image.fromarray(img, "RGB").save(tmp, format="PNG"), fsync=False)
-        written.append(dst)
-    return written
+    return export_skimage_textures(spec, tex_dir)
 
 
 def plan_frame(job, i: int, out_dir: str, library=None) -> dict:
