@@ -20,13 +20,15 @@ def register(sub) -> None:
     p.add_argument("--overwrite", action="store_true", help="replace a non-empty OUT")
     p.add_argument("--limit", type=positive_int, default=None, help="export only the first N indexed frames")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
-    p.add_argument("--json", action="store_true", help="print the summary as one JSON line")
+    from hoi_core.cli import jsonout
+    jsonout.add(p)
     p.set_defaults(func=run)
 
 
 def run(args) -> int:
-    import json
     import os
+
+    from hoi_core.cli import jsonout
 
     from hoi_core.data.export import export_dataset
     from hoi_core.errors import InputError
@@ -36,7 +38,7 @@ def run(args) -> int:
     s = export_dataset(args.dir, args.format, args.out, overwrite=args.overwrite, limit=args.limit,
                        progress=not args.no_progress)
     if args.json:
-        print(json.dumps(s))
+        jsonout.emit(args, s)
     else:
         extra = (f"{s['gt_instances']} object instances, {s['models']} models" if s["format"] == "bop"
                  else f"{s['annotations']} annotations ({', '.join(s['splits'])})")

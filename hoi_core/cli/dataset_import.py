@@ -34,13 +34,13 @@ def register(sub) -> None:
     p.add_argument("--limit", type=positive_int, default=None, help="import only the first N kept frames")
     p.add_argument("--overwrite", action="store_true", help="replace a non-empty OUT")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
-    p.add_argument("--json", action="store_true", help="print the summary as one JSON line")
+    from hoi_core.cli import jsonout
+    jsonout.add(p)
     p.set_defaults(func=run)
 
 
 def run(args) -> int:
-    import json
-
+    from hoi_core.cli import jsonout
     from hoi_core.data.real import import_dataset, open_loader, parse_spec, summary_text
 
     kind, root, opts = parse_spec(args.source)
@@ -52,5 +52,5 @@ def run(args) -> int:
         opts["partial"] = True
     loader = open_loader(kind, root, args.split, **opts)
     s = import_dataset(loader, args.out, limit=args.limit, overwrite=args.overwrite, progress=not args.no_progress)
-    print(json.dumps(s) if args.json else summary_text(s))
+    jsonout.emit(args, s, summary_text(s))
     return 0

@@ -87,15 +87,26 @@ def main(argv: list[str] | None = None) -> int:
         print("interrupted", file=sys.stderr)
         return 130
     except BrokenPipeError:
-        # the reader of our stdout went away (`hoi objects list | head`): stop quietly, as Unix tools do;
-        # point stdout at /dev/null so the interpreter's final flush does not raise again
-        import os
-        try:
-            os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
-        except (OSError, ValueError):
-            pass
-        return 141   # 128 + SIGPIPE, what a shell reports for a tool killed by a broken pipe
+        return _broken_pipe()
+    except OSError as e:
+        # the file system refused (read-only output, disk full, a file where a folder should be): say
+        # which path and why, not a traceback; the writers have already removed their temporaries
+        _discard_new_runs()
+        where = " -> ".join(str(x) for x in (e.filename, e.filename2) if x is not None)
+        print(f"error: {where + ': ' if where else ''}{e.strerror or e}", file=sys.stderr)
+        return 2
     return int(rc or 0)
+
+
+def _broken_pipe() -> int:
+    """The reader of our stdout went away (`hoi objects list | head`): stop quietly, as Unix tools do;
+    point stdout at /dev/null so the interpreter's final flush does not raise again."""
+    import os
+    try:
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+    except (OSError, ValueError):
+        pass
+    return 141   # 128 + SIGPIPE, what a shell reports for a tool killed by a broken pipe
 
 
 if __name__ == "__main__":  # pragma: no cover
