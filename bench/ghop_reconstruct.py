@@ -2,8 +2,9 @@
 
 For each frame of a rendered held-out set and each view count v (default 2 and 4, where the hull is loose),
 ``--repeats`` random view subsets (seeded) go through the image-only route (shipped 2D networks, triangulation,
-hand fit, occlusion-aware hull). Rows, all in the estimated hand frame without alignment (the "hand-frame" row
-of ``hoi eval multiview``, 30 000 samples by default):
+hand fit, occlusion-aware hull). Rows, all in the estimated hand frame without alignment (the "hand-frame" rows
+of ``hoi eval multiview``) and in the world frame without alignment (the "world" rows: the object's shape and
+place as the views give them, whatever the wrist estimate), 30 000 samples by default:
 
 * ``route (hull 96³)`` — the project's default object, the baseline;
 * ``hull 64³`` — the same hull on the prior's 64³ grid, the refinement's start;
@@ -47,7 +48,7 @@ def main(argv=None) -> int:
     import torch
     torch.set_num_threads(a.threads)
     from hoi_core.data.frames import frame_wTh, list_frames
-    from hoi_core.eval.estimate import _gt, _mesh, _metrics
+    from hoi_core.eval.estimate import _gt, _mesh, _metrics, _to_world
     from hoi_core.geometry.marching import grid_to_mesh
     from hoi_core.infer.image_only import (Estimator, HandNotFound, estimate, load_image_views, object_from_views,
                                            predict_2d)
@@ -97,11 +98,14 @@ def main(argv=None) -> int:
                 j_after = _joints_w(hand, out["hand_pose"], fit.betas, wTh)
                 j_check = _joints_w(hand, th0, fit.betas, wTh)
                 for name, m in meshes.items():
-                    met = _metrics({"hand": res["hand"], "object": m}, {}, gt, ("hand-frame",), a.samples,
-                                   a.seed + fi, parts=("object",))["hand-frame"]
+                    mets = _metrics({"hand": res["hand"], "object": m}, {"object": _to_world(m, wTh)}, gt,
+                                    ("hand-frame", "world"), a.samples, a.seed + fi, parts=("object",))
+                    met, mw = mets["hand-frame"], mets["world"]
                     j = j_after if name.endswith("prior") else j_before
                     rows.setdefault((name, v), []).append({
                         "object_fscore@5mm": met[4], "object_fscore@10mm": met[5], "object_chamfer_cm2": met[3],
+                        "world_object_fscore@5mm": mw[4], "world_object_fscore@10mm": mw[5],
+                        "world_object_chamfer_cm2": mw[3],
                         "hand_mpjpe_mm": float(np.linalg.norm(j - gt["joints_w"], axis=-1).mean() * 1000),
                         "seconds": out["seconds"] if name.endswith("prior") else float("nan"),
                         "joint_consistency_mm": float(np.linalg.norm(j_check - j_before, axis=-1).max() * 1000),
@@ -115,8 +119,9 @@ def main(argv=None) -> int:
     print(f"\n{len(frames)} frames of {a.dataset} (split {a.split}), {a.repeats} subsets per view count, "
           f"{fails} hand-not-found failures, {time.perf_counter() - t_all:.0f} s; category given: "
           f"{not a.unconditional}; {a.steps} refinement steps\n")
-    print("| object | views | F@5mm | F@10mm | CD cm² | hand MPJPE mm | s/refinement | n |")
-    print("|---|---|---|---|---|---|---|---|")
+    print("| object | views | hand frame: F@5mm | F@10mm | CD cm² | world: F@5mm | F@10mm | CD cm² | hand MPJPE mm "
+          "| s/refinement | n |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|")
     summary = []
     for (name, v), rs in sorted(rows.items(), key=lambda kv: (kv[0][1], kv[0][0])):
         m = {k: float(np.mean(vals)) if np.isfinite(vals := [x[k] for x in rs]).any() and
@@ -124,7 +129,9 @@ def main(argv=None) -> int:
         summary.append({"row": name, "views": v, "n": len(rs), **m})
         sec = "—" if np.isnan(m["seconds"]) else f"{m['seconds']:.1f}"
         print(f"| {name} | {v} | {m['object_fscore@5mm']:.3f} | {m['object_fscore@10mm']:.3f} | "
-              f"{m['object_chamfer_cm2']:.2f} | {m['hand_mpjpe_mm']:.2f} | {sec} | {len(rs)} |")
+              f"{m['object_chamfer_cm2']:.2f} | {m['world_object_fscore@5mm']:.3f} | "
+              f"{m['world_object_fscore@10mm']:.3f} | {m['world_object_chamfer_cm2']:.2f} | "
+              f"{m['hand_mpjpe_mm']:.2f} | {sec} | {len(rs)} |")
     cons = max((x["joint_consistency_mm"] for rs in rows.values() for x in rs), default=float("nan"))
     print(f"\n(check: the prior's hand model posed by the fit's θ reproduces the fit's joints to {cons:.3f} mm)")
     if a.json:
