@@ -59,7 +59,21 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
     for name in COMMAND_MODULES:
         importlib.import_module(name).register(sub)
+    _every_command_has_no_progress(parser)
     return parser
+
+
+def _every_command_has_no_progress(parser) -> None:
+    """One ``--no-progress`` on every command: the ones with their own keep it; the others get it here.
+    It turns off every progress bar the command or its children draw (tqdm's ``TQDM_DISABLE``, set by
+    :func:`main`); ``HOI_PROGRESS=json`` lines are not bars and stay."""
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            for sub in action.choices.values():
+                _every_command_has_no_progress(sub)
+            return
+    if "--no-progress" not in parser._option_string_actions:
+        parser.add_argument("--no-progress", action="store_true", help="no progress bars")
 
 
 def _discard_new_runs() -> None:
@@ -72,6 +86,9 @@ def _discard_new_runs() -> None:
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    if getattr(args, "no_progress", False):
+        import os
+        os.environ["TQDM_DISABLE"] = "1"     # every tqdm bar, in this process and in the ones it starts
     from hoi_core.cli import jsonout
     try:
         with jsonout.guard(args) as emitted:

@@ -59,3 +59,25 @@ def test_old_spellings_reach_the_commands(capsys):
     a = p.parse_args(["dataset", "hull-bank", "--templates", "t", "--out", "o", "--n", "1", "--views", "2,3"])
     assert a.cameras == "2,3"
     assert capsys.readouterr().err.count("is deprecated") == 3
+
+
+def test_every_command_takes_no_progress(monkeypatch):
+    """One --no-progress everywhere (issue 17): it turns off tqdm's bars in this process and its children."""
+    import os
+    import subprocess
+    import sys
+
+    for cmd, p in _commands(build_parser()):
+        if cmd and not any(isinstance(a, argparse._SubParsersAction) for a in p._actions):
+            assert "--no-progress" in p._option_string_actions, " ".join(cmd)
+    from hoi_core.cli.main import main
+    monkeypatch.delenv("TQDM_DISABLE", raising=False)
+    assert main(["objects", "list", "--no-progress"]) == 0
+    assert os.environ.get("TQDM_DISABLE") == "1"
+    # what the variable does to a bar drawn by a child process (e.g. the renderer)
+    code = "import tqdm\nfor _ in tqdm.tqdm(range(3), mininterval=0): pass"
+    err = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=dict(os.environ)).stderr
+    assert "3/3" not in err
+    env = {k: v for k, v in os.environ.items() if k != "TQDM_DISABLE"}
+    err = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env).stderr
+    assert "3/3" in err
