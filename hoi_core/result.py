@@ -56,6 +56,7 @@ from pathlib import Path
 import numpy as np
 
 from . import __version__, atomic
+from .data import format as _fmt
 from .data import ply as _ply
 from .errors import InputError
 from .geometry import transforms as _tf
@@ -612,12 +613,7 @@ def read_result(path) -> Result:
     folder = jpath.parent
     if not jpath.is_file():
         raise ResultError(f"{jpath}: no result.json here (is {path} a result folder?)")
-    try:
-        doc = json.loads(jpath.read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
-        raise ResultError(f"{jpath}: not valid JSON ({e})") from None
-    except RecursionError:
-        raise ResultError(f"{jpath}: not valid JSON (nested too deeply)") from None
+    doc = _fmt.read_json(jpath, "result.json", error=ResultError)
     try:
         return _from_doc(doc, folder)
     except ResultError as e:

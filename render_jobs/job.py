@@ -64,10 +64,9 @@ def ensure_dataset_json(root: str) -> None:
         writer.write_json(path, fmt.dataset_info())
         return
     try:
-        with open(path, encoding="utf-8") as f:
-            v = json.load(f).get("version")
-    except (OSError, ValueError, AttributeError) as e:
-        raise JobError(f"{path}: unreadable ({e}); remove it to start the dataset again") from None
+        v = fmt.read_json(path, "the dataset's format", error=JobError, want_object=True).get("version")
+    except JobError as e:
+        raise JobError(f"{e}; remove it to start the dataset again") from None
     if v != fmt.VERSION:
         raise JobError(f"{path}: this folder holds a {fmt.FORMAT} version {v!r} dataset and this renderer "
                        f"writes version {fmt.VERSION}; render into a new folder (readers still read version {v!r})")

@@ -10,12 +10,15 @@ Used by ``hoi demo``; needs a repository checkout (the add-on is imported from `
 """
 from __future__ import annotations
 
-import json
 import os
 import sys
 from pathlib import Path
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
+
+
+class ItemsError(ValueError):
+    """ITEMS.json cannot be read (the message names the file)."""
 
 
 def _exclude(view_layer, coll, excluded: bool) -> None:
@@ -67,11 +70,17 @@ def main(argv: list[str]) -> int:
         print("usage: python -m render_jobs.preview ITEMS.json", file=sys.stderr)
         return 2
     spec_path = Path(argv[0])
-    spec = json.loads(spec_path.read_text())
-    import bpy
-
     if str(REPO_ROOT) not in sys.path:
         sys.path.insert(0, str(REPO_ROOT))
+    from hoi_core.data.format import read_json   # standard library only
+
+    try:
+        spec = read_json(spec_path, "the results to import", error=ItemsError, want_object=True)
+    except ItemsError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    import bpy
+
     import addon
     from addon import importer
 

@@ -358,11 +358,7 @@ def cameras_from_args(args) -> list[dict]:
             v = res.view(name)
             cams.append({"name": v.name, "K": v.K, "cTw": v.cTw, "width": v.width, "height": v.height})
     if args.cameras is not None:
-        try:
-            with open(args.cameras) as fh:
-                extra = json.load(fh)
-        except (OSError, json.JSONDecodeError) as e:
-            raise TextureViewError(f"--cameras {args.cameras}: {e}") from None
+        extra = fmt.read_json(args.cameras, "the --cameras list", error=TextureViewError)
         if not isinstance(extra, list):
             raise TextureViewError(f"--cameras {args.cameras}: expected a JSON list of cameras")
         cams += extra

@@ -11,7 +11,12 @@ sources (ast, no imports) and fails, naming file:line, when a new copy appears.
   geometry in ``primitives.py``); a function that calls one of them is a wrapper, not a copy;
 - rigid checks (``RᵀR`` against the identity) only in ``transforms.py`` and spec's stdlib twin;
 - the hand grid's centre and side only in ``hoi_core/geometry/grid.py``; the mask labels only in
-  ``hoi_core/data/format.py``.
+  ``hoi_core/data/format.py``;
+- JSON files (a dataset's, a bank's, a job's, a ``--cameras`` list) are parsed only by
+  ``hoi_core.data.format.read_json`` (a corrupt, non-UTF-8 or too deeply nested file is the caller's
+  error naming the file, never a traceback): a ``json.load``/``json.loads`` elsewhere in the product or
+  ``tools/`` must be one of :data:`JSON_NOT_FILES` (strings that are not a user's file, or parsers
+  that already name their errors), each listed with why.
 
 The ``duplicates`` tool (tool library) lists the pairs of places sharing six or more lines; these
 rules cover the copies it found that a rename would hide from it.
@@ -33,6 +38,23 @@ LOOK_AT_HOMES = {"hoi_core/geometry/transforms.py", "hoi_core/scene/spec.py", "h
 RIGID_HOMES = {"hoi_core/geometry/transforms.py", "hoi_core/scene/spec.py"}
 GRID_HOME = {"hoi_core/geometry/grid.py"}
 LABEL_HOME = {"hoi_core/data/format.py"}
+# "file:function" → why its json.load(s) is not a raw read of a user's JSON file
+JSON_NOT_FILES = {
+    "hoi_core/data/format.py:read_json": "the one reader",
+    "hoi_core/data/format.py:parse_index": "index.jsonl lines, one at a time (a bad line is skipped and reported)",
+    "hoi_core/data/format.py:read_plan": "plan.json's checked reader: every failure a PlanError naming the file",
+    "hoi_core/scene/spec.py:load": "the SceneSpec parser (NaN/Infinity as field errors): a SpecError naming the file",
+    "hoi_core/data/check.py:_json": "hoi dataset check: an unreadable file is a reported problem, not an error",
+    "hoi_core/cli/jsonout.py:last_object": "a command's captured --json stdout line",
+    "hoi_core/cli/train.py:_overrides": "a --set KEY=VALUE value",
+    "hoi_core/cli/train.py:report": "training log lines (a torn line is skipped)",
+    "hoi_core/progress.py:parse": "a progress line",
+    "hoi_core/grasp/library.py:decode_entry": "an npz entry's metadata string",
+    "hoi_core/train/grasp_bank.py:load_samples": "an npz shard's metadata string",
+    "hoi_core/train/common.py:load_train_state": "a checkpoint's metadata string",
+    "hoi_core/models/checkpoint.py:read_header": "a safetensors header's metadata string",
+    "render_jobs/writer.py:frame_scene_json": "a deep copy (json.loads(json.dumps(...)))",
+}
 
 
 def _files(folders, test_modules: bool = True):
@@ -219,6 +241,37 @@ def test_mask_labels_only_in_format_py():
     _report(bad, "mask labels re-typed outside hoi_core/data/format.py")
 
 
+# ------------------------------------------------------------------------------------- JSON readers
+
+def _json_parses(tree):
+    """(line, enclosing function name or "<module>", source) of each ``json.load(…)`` / ``json.loads(…)``."""
+    out = []
+
+    def visit(node, fn):
+        for ch in ast.iter_child_nodes(node):
+            name = ch.name if isinstance(ch, (ast.FunctionDef, ast.AsyncFunctionDef)) else fn
+            if (isinstance(ch, ast.Call) and isinstance(ch.func, ast.Attribute) and ch.func.attr in ("load", "loads")
+                    and isinstance(ch.func.value, ast.Name) and ch.func.value.id == "json"):
+                out.append((ch.lineno, fn, ast.unparse(ch)))
+            visit(ch, name)
+
+    visit(tree, "<module>")
+    return out
+
+
+def test_json_files_only_through_the_one_reader():
+    bad, used = [], set()
+    for rel, _, tree in _sources(PRODUCT + ("tools",), set(), test_modules=False):
+        for line, fn, call in _json_parses(tree):
+            key = f"{rel}:{fn}"
+            if key in JSON_NOT_FILES:
+                used.add(key)
+            else:
+                bad.append(f"{rel}:{line}: {call} in {fn} (use hoi_core.data.format.read_json(path, what, error=...))")
+    _report(bad, "a raw JSON parse outside the one reader (or add it to JSON_NOT_FILES with why)")
+    assert used == set(JSON_NOT_FILES), f"stale JSON_NOT_FILES entries: {sorted(set(JSON_NOT_FILES) - used)}"
+
+
 def test_the_rules_catch_the_copies_they_name(tmp_path):
     """Each rule finds the copy it was written for (so a rule cannot silently stop matching)."""
     src = '''
@@ -244,3 +297,6 @@ def save(tmp, path):
     assert _UP_CROSS.search(fns["look_at"]) and _RTR.search(fns["_rigid"])
     assert not _UP_CROSS.search("y = np.cross(z, x)") and not _RTR.search("a = R @ p.T")
     assert not list(_rename_calls(ast.parse('s = "a".replace("a", "b")')))
+    reads = _json_parses(ast.parse('import json\ndef meta(p):\n    return json.loads(p.read_text())\n'
+                                   'x = json.load(open("a.json"))\n'))
+    assert [(fn, line) for line, fn, _ in reads] == [("meta", 3), ("<module>", 4)]

@@ -20,7 +20,6 @@ Prints the number of poses and the prior's provenance; both are stored in the np
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import sys
 import time
@@ -38,8 +37,8 @@ def synthesised_poses(categories, per_category, n_candidates, iters, seed, min_c
                       max_pen_mm, log=print):
     """(N,45) right-hand poses of the optimised grasp candidates that pass the cheap filter."""
     import torch
-    import trimesh
 
+    from hoi_core.grasp.proxy import object_points
     from hoi_core.grasp.sdf_grid import ObjectSDF
     from hoi_core.grasp.synthesize import (HandProxy, hand_zones, initial_candidates, optimise,
                                            preclose, reduced_model)
@@ -63,8 +62,8 @@ def synthesised_poses(categories, per_category, n_candidates, iters, seed, min_c
             go, tr, hp, _nm, nrm, fam = initial_candidates(ov, of, zones, model, n_candidates, rng, "right")
             be = np.zeros((n_candidates, 10))
             tr, hp = preclose(sdf, sub_model, sub_zones, go, tr, hp, be, nrm)
-            pts, _ = trimesh.sample.sample_surface_even(trimesh.Trimesh(ov, of, process=False), 1500,
-                                                        seed=int(rng.integers(2**31)))
+            # the proxy term's seeded object points (hoi grasp's: exactly 1500, deterministic)
+            pts = object_points(ov, of, 1500, seed=int(rng.integers(2**31)))
             sup = np.array([1.0 if f == "support" else 0.0 for f in fam])
             res = optimise(sdf, sub_model, sub_zones, go, tr, hp, be, iters=iters, side="right",
                            proxy=proxy, obj_points=pts, support=sup)
@@ -87,17 +86,16 @@ def synthesised_poses(categories, per_category, n_candidates, iters, seed, min_c
 def dataset_poses(root):
     """(N,45) right-hand ``hand.hand_pose`` of the train-split frames of a rendered dataset."""
     from hoi_core.data import format as fmt
+    from hoi_core.data.frames import frame_hand
     from hoi_core.data.reader import Dataset
     from hoi_core.hand import limits
 
     ds = Dataset(root)
     out = []
     for fid in ds.split("train"):
-        path = os.path.join(fmt.frame_dir(ds.root, fid), fmt.ANNOTATIONS_JSON)
-        with open(path, encoding="utf-8") as f:
-            hand = json.load(f)["hand"]
-        p = np.asarray(hand["hand_pose"], dtype=np.float64)
-        out.append(limits.mirror_pose(p) if hand.get("side", "right") == "left" else p)
+        hand = frame_hand(fmt.frame_dir(ds.root, fid))   # the layer's annotations reader (checked)
+        p = hand["hand_pose"]
+        out.append(limits.mirror_pose(p) if hand["side"] == "left" else p)
     return np.array(out).reshape(-1, 45)
 
 

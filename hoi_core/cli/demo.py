@@ -276,7 +276,9 @@ def _blend_and_previews(out: Path, gt_dir: Path, rec_dirs: dict) -> dict:
     if r.returncode != 0:
         tail = "\n".join((r.stderr or r.stdout).strip().splitlines()[-8:])
         raise HoiError(f"importing the results into Blender failed:\n{tail}")
-    done = json.loads(spec.with_name("previews.json").read_text())
+    from hoi_core.data.format import read_json
+
+    done = read_json(spec.with_name("previews.json"), "the Blender previews", error=HoiError, want_object=True)
     return {label: Path(p) for label, p in done.items()}
 
 

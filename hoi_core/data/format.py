@@ -39,6 +39,7 @@ from __future__ import annotations
 import json
 import logging
 import os
+from pathlib import Path
 from typing import NamedTuple
 
 from hoi_core.errors import InputError
@@ -295,6 +296,32 @@ def read_plan(root) -> dict:
         if fr["id"] in seen or "/" in fr["id"] or fr["id"].startswith("."):
             raise PlanError(f"{path}: frames[{k}].id {fr['id']!r} is duplicated or not a plain name")
         seen.add(fr["id"])
+    return doc
+
+
+def read_json(path, what: str = "", *, error: type = InputError, want_object: bool = False):
+    """The one reader of a JSON file a user can hand us (a dataset's, a bank's or a job's file, a
+    ``--cameras`` list, a folder's cached ``dataset.json``): the parsed value.
+
+    A missing file, one that cannot be read, bytes that are not UTF-8, text that is not JSON, JSON
+    nested too deeply for Python (and, with ``want_object``, a value that is not a JSON object) raise
+    ``error(message)``, the message naming the file (``what`` says what the file is for): never a
+    traceback. ``error`` is the caller's one-argument error class (InputError by default: the CLI
+    prints it and exits 2; the renderer passes its own). Standard library only (vendored).
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise error(f"{path}: missing ({what})" if what else f"{path}: missing")
+    try:
+        doc = json.loads(path.read_text(encoding="utf-8"))
+    except (UnicodeDecodeError, json.JSONDecodeError) as e:
+        raise error(f"{path}: not valid JSON ({e})") from None
+    except OSError as e:
+        raise error(f"{path}: cannot read ({e.strerror or e})") from None
+    except RecursionError:
+        raise error(f"{path}: not valid JSON (nested too deeply)") from None
+    if want_object and not isinstance(doc, dict):
+        raise error(f"{path}: a JSON {type(doc).__name__}, not an object")
     return doc
 
 

@@ -30,7 +30,6 @@ The rules, once:
 """
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -48,18 +47,10 @@ def sdf_name(res: int) -> str:
     return f"sdf_{int(res)}.npz"
 
 
-def read_json(path, what: str):
-    """The one JSON reader of the dataset side: a missing file, bad UTF-8, bad JSON or nesting too
-    deep for Python is an InputError naming the file (``what`` says what the file is for)."""
-    path = Path(path)
-    if not path.is_file():
-        raise InputError(f"{path}: missing ({what})")
-    try:
-        return json.loads(path.read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
-        raise InputError(f"{path}: not valid JSON ({e})") from None
-    except RecursionError:
-        raise InputError(f"{path}: not valid JSON (nested too deeply)") from None
+#: The one JSON reader of the dataset side (:func:`hoi_core.data.format.read_json`, standard library
+#: only so the renderer and the extension share it): a missing file, bad UTF-8, bad JSON or nesting too
+#: deep for Python is an InputError naming the file (``what`` says what the file is for).
+read_json = fmt.read_json
 
 
 # ------------------------------------------------------------------------------------------ frames

@@ -212,10 +212,4 @@ def merge_datasets(sources, out_dir) -> MergeReport:
 
 
 def _version(path: str):
-    import json
-
-    try:
-        with open(path, encoding="utf-8") as f:
-            return json.load(f).get("version")
-    except (OSError, ValueError, AttributeError) as e:
-        raise MergeError(f"{path}: unreadable ({e})") from None
+    return fmt.read_json(path, "dataset.json", error=MergeError, want_object=True).get("version")

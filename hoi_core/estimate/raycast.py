@@ -171,25 +171,18 @@ def frame_meshes(frame_dir, distractors: bool = True, table: bool = True) -> lis
     (``meshes/hand.ply``, label 1), the object (``meshes/object.ply``, 2), each distractor of
     ``scene.json`` (its mesh file in the object frame mapped by its ``wTo``, 3) and the table plane
     (``size`` at ``wTt``, 4). For training and evaluation only (inference never sees these)."""
-    import json
     import os
 
     from hoi_core.data import format as fmt
-    from hoi_core.data.reader import read_ply
+    from hoi_core.data.frames import load_mesh, read_json
 
     frame_dir = os.fspath(frame_dir)
     out = []
-    for rel, lab in ((fmt.HAND_PLY, 1), (fmt.OBJECT_PLY, 2)):
-        p = os.path.join(frame_dir, rel)
-        if not os.path.isfile(p):
-            raise InputError(f"{p}: missing")
-        v, f = read_ply(p)
-        out.append((v.astype(np.float64), f, lab))
-    sp = os.path.join(frame_dir, fmt.SCENE_JSON)
-    if not os.path.isfile(sp):
-        raise InputError(f"{sp}: missing")
-    with open(sp, encoding="utf-8") as fh:
-        spec = json.load(fh)
+    for part, lab in (("hand", 1), ("object", 2)):
+        v, f = load_mesh(frame_dir, part)   # the layer's PLY reader; InputError naming a missing/bad file
+        # the float32 vertices the ray caster has always used (the renderer writes float32 PLYs)
+        out.append((v.astype(np.float32).astype(np.float64), f, lab))
+    spec = read_json(os.path.join(frame_dir, fmt.SCENE_JSON), "the frame's SceneSpec", want_object=True)
     if distractors:
         for d in spec.get("distractors", []):
             p = os.path.join(frame_dir, d["mesh"])

@@ -30,7 +30,7 @@ import traceback
 from dataclasses import dataclass, field
 
 from hoi_core import atomic
-from hoi_core.data.format import PLAN_FORMAT, PLAN_VERSION, read_plan  # noqa: F401 (read_plan re-exported)
+from hoi_core.data.format import PLAN_FORMAT, PLAN_VERSION, read_json, read_plan  # noqa: F401 (read_plan re-exported)
 from hoi_core.errors import InputError
 from hoi_core.scene import spec as S
 
@@ -223,9 +223,9 @@ def _keep_folder_planner(job, out_dir: str):
     names = sorted(n for n in os.listdir(root) if not n.startswith(".")) if os.path.isdir(root) else []
     for name in names:
         try:
-            with open(os.path.join(root, name, "scene.json"), encoding="utf-8") as f:
-                meta = json.load(f).get("meta") or {}
-        except (OSError, ValueError):
+            meta = read_json(os.path.join(root, name, "scene.json"), "a planned SceneSpec",
+                             want_object=True).get("meta") or {}
+        except InputError:   # a planned frame whose scene.json cannot be read says nothing of its planner
             continue
         if "grasp_source" in meta or "object_pool" in meta:
             return job

@@ -191,13 +191,13 @@ class _Templates:
 
 def _scene_from_template(tpl, rng, st: HullBankSettings, arrays) -> dict:
     """World-frame labelled meshes, wTh, the hand and object in the hand frame, and what was used."""
-    from hoi_core.data.format import annotations_wTh
+    from hoi_core.data.frames import frame_wTh
     from hoi_core.estimate.raycast import frame_meshes
     from hoi_core.train.sdf_bank import BankSettings, make_sample
 
     frame = Path(tpl.frame)
     ann = _read_json(frame / "annotations.json", "the template's annotations")
-    wTh = np.asarray(annotations_wTh(ann, str(frame / "annotations.json")), np.float64)
+    wTh = frame_wTh(frame)   # the layer's hand rule (a finite 4x4, float64)
     spec = _read_json(frame / "scene.json", "the template's SceneSpec")
     if rng.random() < st.new_object_prob:
         bs = BankSettings(categories=st.categories, templates=st.templates, template_split=st.template_split)
@@ -329,15 +329,15 @@ def build_hull_bank(out, n: int, seed: int = 0, settings: HullBankSettings | Non
 
     meta["hull_params"] = asdict(HullParams())
     bj = root / BANK_JSON
-    if bj.is_file():
-        old = json.loads(bj.read_text())
+    old = _read_json(bj, "the bank's settings", want_object=True) if bj.is_file() else None
+    if old is not None:
         if "hull_params" not in old:   # a bank written before the hull parameters were recorded
             meta.pop("hull_params")
         if {k: v for k, v in old.items() if k != "n"} != {k: v for k, v in meta.items() if k != "n"}:
             raise InputError(f"--out {root}: holds a hull bank made with other settings ({bj}); "
                              "choose another folder")
         meta["n"] = max(int(old["n"]), int(n))
-    if not bj.is_file() or json.loads(bj.read_text()) != meta:
+    if old != meta:
         atomic.write_text(bj, json.dumps(meta, indent=1) + "\n")
     templates = _Templates(st)
     arrays = builtin_arrays("right")
@@ -389,7 +389,7 @@ def load_bank(bank_dirs, max_samples: int | None = None) -> dict:
         root = Path(b)
         if not (root / BANK_JSON).is_file():
             raise InputError(f"--bank {root}: not a hull bank (no {BANK_JSON}; write one with `hoi dataset hull-bank`)")
-        meta = json.loads((root / BANK_JSON).read_text())
+        meta = _read_json(root / BANK_JSON, "a hull bank's settings", want_object=True)
         if meta.get("format") != BANK_FORMAT or meta.get("version") != BANK_VERSION:
             raise InputError(f"--bank {root}: format {meta.get('format')!r} v{meta.get('version')}, "
                              f"expected {BANK_FORMAT} v{BANK_VERSION}")

@@ -37,7 +37,7 @@ from pathlib import Path
 import numpy as np
 
 from hoi_core.errors import InputError
-from hoi_core.models.checkpoint import atomic_write_text
+from hoi_core.atomic import write_text as atomic_write_text
 from hoi_core.data import format as fmt
 from hoi_core.data.frames import read_json as _read_json
 from hoi_core.data.frames import sdf_name
@@ -204,7 +204,7 @@ def make_sample(i: int, seed: int, st: BankSettings, templates: list[Template], 
 
 def write_index(root: Path) -> int:
     """Rewrite ``index.jsonl`` from the finished samples (every one in split ``train``)."""
-    res = json.loads((root / BANK_JSON).read_text())["res"]
+    res = _read_json(root / BANK_JSON, "the bank's settings", want_object=True)["res"]
     ids = sorted(d.name for d in (root / fmt.FRAMES).iterdir()
                  if d.is_dir() and not d.name.startswith(".") and (d / sdf_name(res)).is_file())
     atomic_write_text(root / fmt.INDEX, "".join(json.dumps({"id": i, "split": "train"}) + "\n" for i in ids))
@@ -238,14 +238,14 @@ def build_bank(out, n: int, seed: int = 0, settings: BankSettings | None = None,
             **{k_: (list(v) if isinstance(v, tuple) else v) for k_, v in asdict(st).items()}}
     meta["templates"] = [str(Path(t).resolve()) for t in st.templates]
     bj = root / BANK_JSON
-    if bj.is_file():
-        old = json.loads(bj.read_text())
+    old = _read_json(bj, "the bank's settings", want_object=True) if bj.is_file() else None
+    if old is not None:
         same = {k_: v for k_, v in old.items() if k_ != "n"} == {k_: v for k_, v in meta.items() if k_ != "n"}
         if not same:
             raise InputError(f"--out {root}: holds a bank made with other settings ({bj}); "
                              "choose another folder")
         meta["n"] = max(int(old["n"]), int(n))
-    if not bj.is_file() or json.loads(bj.read_text()) != meta:
+    if old != meta:
         atomic_write_text(bj, json.dumps(meta, indent=1) + "\n")
     templates = read_templates(st.templates, st.template_split)
     arrays = builtin_arrays("right")

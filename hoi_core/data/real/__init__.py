@@ -106,6 +106,16 @@ def _file_id(p) -> list:
         return [str(p), None, None]
 
 
+def import_dir(kind: str, path, split: str, limit: int | None, opts: dict) -> Path:
+    """The cache folder of one import (:func:`cache_root`/real/<kind>-<split>-<hash of the source, the
+    split, the limit, the importer version and the options>)."""
+    key = {"kind": kind, "root": str(Path(path).expanduser().resolve()), "split": split, "limit": limit,
+           "version": IMPORT_VERSION,
+           "options": {k: (_file_id(v) if k in ("mano", "models") else v) for k, v in sorted(opts.items())}}
+    h = hashlib.sha1(json.dumps(key, sort_keys=True).encode()).hexdigest()[:12]
+    return cache_root() / "real" / f"{kind}-{re.sub(r'[^A-Za-z0-9_.-]', '_', split)}-{h}"
+
+
 def resolve_dataset(dataset, split: str | None, limit: int | None = None, quiet: bool = False):
     """``(folder, split)`` to read with our layout's readers.
 
@@ -121,17 +131,15 @@ def resolve_dataset(dataset, split: str | None, limit: int | None = None, quiet:
         cls = loader_class(kind)
         raise InputError(f"--dataset {dataset}: a {kind} dataset is imported one split at a time: give --split "
                          f"({', '.join(cls.splits[:3])}{', ...' if len(cls.splits) > 3 else ''})")
-    key = {"kind": kind, "root": str(Path(path).expanduser().resolve()), "split": split, "limit": limit,
-           "version": IMPORT_VERSION,
-           "options": {k: (_file_id(v) if k in ("mano", "models") else v) for k, v in sorted(opts.items())}}
-    h = hashlib.sha1(json.dumps(key, sort_keys=True).encode()).hexdigest()[:12]
-    out = cache_root() / "real" / f"{kind}-{re.sub(r'[^A-Za-z0-9_.-]', '_', split)}-{h}"
+    out = import_dir(kind, path, split, limit, opts)
     info_path = out / "dataset.json"
     if info_path.is_file() and (out / "index.jsonl").is_file():
+        from hoi_core.data.format import read_json
+
         try:
-            info = json.loads(info_path.read_text())
+            info = read_json(info_path, "a cached import's dataset.json", want_object=True)
             cached_split = info["source"]["split"]
-        except (ValueError, KeyError, TypeError):
+        except (InputError, KeyError, TypeError):
             raise InputError(f"{info_path}: an unreadable cached import; delete {out} to import again") from None
         if not quiet:
             print(f"{dataset}: using the import in {out} ({info['source'].get('frames')} frames; delete it to "
