@@ -1,6 +1,6 @@
 """``hoi dataset sdf DIR --res 64``: hand and object TSDFs in the hand-frame grid for every frame;
 ``hoi dataset sdf-bank``: synthetic TSDF pairs for autoencoder training (hoi_core.train.sdf_bank);
-``hoi dataset sdf-samples``: exact object SDF samples per frame (iHOI's targets, hoi_core.geometry.sdf_samples).
+``hoi dataset sdf-samples``: exact object SDF samples per frame (iHOI's targets, hoi_core.data.sdf_samples).
 
 Writes ``frames/<id>/sdf_<res>.npz`` (arrays ``hand``, ``object`` (R,R,R) float32, negative inside,
 clipped to ±trunc, plus grid metadata), atomically; frames already done are skipped.
@@ -35,7 +35,7 @@ def register(sub) -> None:
                      description="For every frame in DIR/frames, sample N points around the object (95 % in the "
                                  "2 cm band around its surface, 5 % uniform on the hand grid), compute their exact "
                                  "signed distances to meshes/object.ply in the hand frame and write "
-                                 "frames/<id>/sdf_samples_<N>.npz (hoi_core/geometry/sdf_samples.py). Frames "
+                                 "frames/<id>/sdf_samples_<N>.npz (hoi_core/data/sdf_samples.py). Frames "
                                  "already done are skipped; failed frames are counted and listed.")
     p.add_argument("dir", help="dataset folder (with frames/)")
     p.add_argument("--n", type=positive_int, default=20000, help="samples per frame (default 20000)")
@@ -76,7 +76,7 @@ def run_sdf(args) -> int:
 
 
 def run_samples(args) -> int:
-    from hoi_core.geometry.sdf_samples import process_dataset
+    from hoi_core.data.sdf_samples import process_dataset
     from hoi_core.data.frames import list_frames
 
     rep = process_dataset(list_frames(args.dir, None if args.split == "all" else args.split), n=args.n,

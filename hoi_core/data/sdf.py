@@ -29,7 +29,7 @@ from hoi_core.errors import InputError
 from hoi_core.geometry.grid import DEFAULT_TRUNC, hand_grid
 
 SDF_VERSION = 1
-# the layout's names (hoi_core.data.format), kept here for old imports (hoi_core.geometry.sdf_samples)
+# the layout's names (hoi_core.data.format), kept here for old imports (hoi_core.geometry.dataset_sdf)
 FRAMES = fmt.FRAMES
 ANNOTATIONS = fmt.ANNOTATIONS_JSON
 HAND_PLY = fmt.HAND_PLY

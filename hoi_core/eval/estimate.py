@@ -254,7 +254,7 @@ def _evaluate_subset(est, vdata, p2d, subset, wrist, gt, methods, aligns, n, see
 
 def _write(out, rows, dataset, frames, repeats, est, seed, aligns, seconds, quiet) -> dict:
     from hoi_core import atomic
-    from hoi_core.models.checkpoint import atomic_write_text
+    from hoi_core.atomic import write_text as atomic_write_text
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     with atomic.open_write(out / "multiview_estimate.csv", "w", newline="") as f:

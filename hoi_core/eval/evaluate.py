@@ -14,7 +14,6 @@ Inputs (``pred`` and ``gt`` must be the same kind):
 from __future__ import annotations
 
 import csv
-import os
 from pathlib import Path
 
 import numpy as np

@@ -42,7 +42,7 @@ def noisy_hand(hand, rng, theta_sigma: float = 0.1, rot_deg: float = 5.0, trans:
     from dataclasses import replace
 
     from hoi_core.hand import limits as hand_limits
-    from hoi_core.train.ihoi import random_rotation
+    from hoi_core.geometry.transforms import random_rotation
     d = np.eye(4)
     d[:3, :3] = random_rotation(rng, np.deg2rad(rot_deg))
     d[:3, 3] = rng.normal(size=3) * trans
@@ -190,7 +190,7 @@ def _fmt(x, d=3):
 
 def _write(out, rows, dataset, frames, checkpoints, per_frame, seed, seconds, quiet, n_samples) -> dict:
     from hoi_core import atomic
-    from hoi_core.models.checkpoint import atomic_write_text
+    from hoi_core.atomic import write_text as atomic_write_text
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     with atomic.open_write(out / "ihoi.csv", "w", newline="") as f:

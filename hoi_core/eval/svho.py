@@ -105,7 +105,7 @@ def eval_ae(dataset, out, ae_hand=None, ae_object=None, split: str | None = "tes
 
     from hoi_core.geometry.grid import GridSpec
     from hoi_core.geometry.marching import grid_to_mesh
-    from hoi_core.train.ae import load_init_ae
+    from hoi_core.models.checkpoint import load_init_ae
 
     if ae_hand is None and ae_object is None:
         raise InputError("hoi eval ae needs --ae-hand and/or --ae-object")
@@ -156,7 +156,7 @@ def eval_ae(dataset, out, ae_hand=None, ae_object=None, split: str | None = "tes
     header = (f"P-VQ-VAE autoencoding, {len(frames)} frames of {dataset} (split {split}), input {in_res}³, "
               f"output {int(res or in_res)}³, alignment hand-frame, {n_samples} surface samples.\n\n")
     from hoi_core import atomic
-    from hoi_core.models.checkpoint import atomic_write_text
+    from hoi_core.atomic import write_text as atomic_write_text
     atomic_write_text(out / "ae.md", header + md)
     with atomic.open_write(out / "ae.csv", "w", newline="") as f:
         w = csv.writer(f)
@@ -243,7 +243,7 @@ def eval_multiview(dataset, checkpoint, out, repeats: int = 6, max_views: int = 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     from hoi_core import atomic
-    from hoi_core.models.checkpoint import atomic_write_text
+    from hoi_core.atomic import write_text as atomic_write_text
     with atomic.open_write(out / "multiview.csv", "w", newline="") as f:
         w = csv.writer(f)
         w.writerow(["fusion", "align", "views", "frames"] + [f"{c}_{s}" for c in COLUMN_NAMES for s in ("mean", "std")])

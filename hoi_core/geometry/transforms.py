@@ -84,6 +84,12 @@ def rodrigues(r) -> np.ndarray:
     return np.eye(3) + s * K + (1.0 - c) * (K @ K)
 
 
+def random_rotation(rng: np.random.Generator, sigma_rad: float) -> np.ndarray:
+    """A random 3×3 rotation near I: :func:`rodrigues` of an axis-angle drawn from
+    ``rng.normal(size=(1, 3)) * sigma_rad`` (the iHOI trainer's wrist jitter and its evaluation's)."""
+    return np.asarray(rodrigues(rng.normal(size=(1, 3)) * sigma_rad)).reshape(3, 3)
+
+
 def axis_angle_to_matrix(aa) -> np.ndarray:
     """One axis-angle (3,) → rotation 3×3, exactly I below 1e-12 rad (scalar ``math`` sine and
     cosine: the scene sampler's rotations, bit for bit). Batches: :func:`rodrigues`."""

@@ -80,6 +80,28 @@ def load_checkpoint(path, kind: str | None = None) -> tuple[dict, dict]:
     return meta, tensors
 
 
+def load_init_ae(path, part: str):
+    """The P-VQ-VAE of ``part`` from a P-VQ-VAE checkpoint or an SVHO checkpoint (which embeds both):
+    the weights ``--init`` fine-tunes from and the autoencoders ``hoi eval ae`` evaluates (here, in
+    the models package, so the trainers and the evaluators share it without eval importing train)."""
+    from hoi_core.models.pvqvae import PVQVAE
+
+    kind = read_header(path).get("kind")
+    if kind == "pvqvae":
+        model, meta = PVQVAE.load(path)
+        got = meta.get("info", {}).get("part")
+        if got not in (None, part):
+            raise InputError(f"--init {path}: is an autoencoder of the {got!r} part, not {part!r}")
+        return model
+    if kind == "svho":
+        from hoi_core.models.svho import SVHO
+        model = getattr(SVHO.load(path)[0], f"ae_{part}")
+        for p in model.parameters():   # SVHO keeps its autoencoders frozen
+            p.requires_grad_(True)
+        return model
+    raise InputError(f"--init {path}: a {kind!r} checkpoint; expected a P-VQ-VAE or SVHO checkpoint")
+
+
 def split_prefix(tensors: dict, prefix: str) -> dict:
     n = len(prefix)
     return {k[n:]: v for k, v in tensors.items() if k.startswith(prefix)}

@@ -428,4 +428,4 @@ def atomic_write(path: str, data: bytes) -> None:
     atomic.write_bytes(path, data)
 
 
-_atomic_write = atomic_write  # the former private name (hoi_core.scene.plan calls it)
+_atomic_write = atomic_write  # the former private name (kept for outside code; the planner uses hoi_core.atomic)

@@ -23,27 +23,7 @@ import numpy as np
 from hoi_core.errors import InputError
 from hoi_core.train import common
 from hoi_core.data.frames import PARTS, frames_with_sdf, load_sdf
-
-
-def load_init_ae(path, part: str):
-    """The P-VQ-VAE of ``part`` from a P-VQ-VAE checkpoint or an SVHO checkpoint (which embeds both)."""
-    from hoi_core.models.checkpoint import read_header
-    from hoi_core.models.pvqvae import PVQVAE
-
-    kind = read_header(path).get("kind")
-    if kind == "pvqvae":
-        model, meta = PVQVAE.load(path)
-        got = meta.get("info", {}).get("part")
-        if got not in (None, part):
-            raise InputError(f"--init {path}: is an autoencoder of the {got!r} part, not {part!r}")
-        return model
-    if kind == "svho":
-        from hoi_core.models.svho import SVHO
-        model = getattr(SVHO.load(path)[0], f"ae_{part}")
-        for p in model.parameters():   # SVHO keeps its autoencoders frozen
-            p.requires_grad_(True)
-        return model
-    raise InputError(f"--init {path}: a {kind!r} checkpoint; expected a P-VQ-VAE or SVHO checkpoint")
+from hoi_core.models.checkpoint import load_init_ae  # noqa: F401 (its home now; re-exported)
 
 
 def train_ae(dataset, part: str, out, preset: str = "cpu", steps: int = 2000, batch: int = 8,

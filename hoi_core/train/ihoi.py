@@ -1,7 +1,7 @@
 """``hoi train ihoi``: the iHOI object-SDF network on the project's renders (docs/ihoi.md).
 
 1. Every training frame gets exact object SDF samples in its hand frame once
-   (:mod:`hoi_core.geometry.sdf_samples`, ``frames/<id>/sdf_samples_<n>.npz``: 95 % in the 2 cm band
+   (:mod:`hoi_core.data.sdf_samples`, ``frames/<id>/sdf_samples_<n>.npz``: 95 % in the 2 cm band
    around the object, 5 % uniform on the hand grid); missing files are computed at the start. All
    samples are then packed into one in-memory array: no file is decoded per step (the time spent
    reading and cropping views per step is logged as ``data_s``; decoded views are kept in memory).
@@ -35,11 +35,12 @@ import numpy as np
 from hoi_core.errors import InputError
 from hoi_core.train import common
 from hoi_core.data.frames import frame_hand, frame_wTh, list_frames, load_view, view_names
+from hoi_core.geometry.transforms import random_rotation  # noqa: F401 (its home now; re-exported)
 
 
 def pack_samples(frames: list[Path], n: int, quiet: bool = False) -> tuple[np.ndarray, np.ndarray]:
     """(points (F, n, 3) float32, sdf (F, n) float32): computes missing sample files, then loads all."""
-    from hoi_core.geometry.sdf_samples import load_frame_samples, process_dataset, samples_filename
+    from hoi_core.data.sdf_samples import load_frame_samples, process_dataset, samples_filename
     rep = process_dataset(frames, n, progress=not quiet)
     if rep["failed"]:
         fid, why = rep["failed"][0]
@@ -50,11 +51,6 @@ def pack_samples(frames: list[Path], n: int, quiet: bool = False) -> tuple[np.nd
         s = load_frame_samples(Path(f) / samples_filename(n), n)
         pts[i], sdf[i] = s["points"], s["sdf"]
     return pts, sdf
-
-
-def random_rotation(rng: np.random.Generator, sigma_rad: float) -> np.ndarray:
-    from hoi_core.hand.numpy_hand import rodrigues
-    return np.asarray(rodrigues(rng.normal(size=(1, 3)) * sigma_rad)).reshape(3, 3)
 
 
 def train_ihoi(dataset, out, preset: str = "cpu", steps: int = 4000, batch: int = 8, lr: float = 5e-4,
