@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from hoi_core.cli.args import grid_res
+from hoi_core.cli.args import grid_res, positive_int
 
 
 def register(sub):
@@ -28,6 +28,12 @@ def register(sub):
                         "implies --method svho unless --method is given)")
     p.add_argument("--object", default=None, dest="object_mode",
                    help="image-only object stage: hull, resolver (default) or resolver+svho")
+    p.add_argument("--prior", nargs="?", const="", default=None, metavar="CKPT",
+                   help="image-only: refine the object and the hand's articulation with the G-HOP prior (the "
+                        "shipped one, or CKPT; right hands; docs/ghop.md — measured: no gain yet at 2-4 views)")
+    p.add_argument("--prior-category", default=None, metavar="NAME",
+                   help="--prior: the object's category (default: unconditional)")
+    p.add_argument("--prior-steps", type=positive_int, default=40, help="--prior: refinement steps (default 40)")
     p.add_argument("--segmenter", default=None, help="segmenter checkpoint (default: shipped)")
     p.add_argument("--keypoints", default=None, help="keypoint checkpoint (default: shipped)")
     p.add_argument("--resolver", default=None, help="hull resolver checkpoint (default: shipped)")
@@ -67,6 +73,16 @@ def cmd_reconstruct(args) -> int:
         check_size(args.texture_size, "--texture-size")
     if method != "ihoi" and (args.carve or args.no_refine):
         raise InputError("--carve and --no-refine apply to --method ihoi only")
+    prior = None
+    if args.prior is not None:
+        if method != "image-only":
+            raise InputError("--prior applies to the image-only route (the default --method) only")
+        if args.prior_category is not None:
+            from hoi_core.prior.sample import category_index
+            category_index(args.prior_category)          # a bad name fails before minutes of work
+        prior = {"checkpoint": args.prior or None, "category": args.prior_category, "steps": args.prior_steps}
+    elif args.prior_category is not None or args.prior_steps != 40:
+        raise InputError("--prior-category and --prior-steps need --prior")
     progress_lines.emit("reconstruct", 0, steps, method=method)
     if method == "ihoi":
         from hoi_core.infer.ihoi import reconstruct_ihoi
@@ -91,7 +107,8 @@ def cmd_reconstruct(args) -> int:
             raise InputError("--per-view, --res, --decode and --fusion apply to --method svho only")
         result, details = reconstruct_image_only(args.frame, views=args.views, object_mode=args.object_mode or DEFAULT_OBJECT_MODE,
                                            wrist=args.wrist, side=args.side, segmenter=args.segmenter,
-                                           keypoints=args.keypoints, resolver=args.resolver, svho=args.checkpoint)
+                                           keypoints=args.keypoints, resolver=args.resolver, svho=args.checkpoint,
+                                           prior=prior)
     progress_lines.emit("reconstruct", 1, steps, method=method, step="reconstructed")
     if args.texture:
         from hoi_core.texture.bake import texture_result

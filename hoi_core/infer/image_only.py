@@ -322,8 +322,12 @@ def begin(frame, views, wrist: str):
 
 def reconstruct_image_only(frame, views: str | None = None, est: Estimator | None = None,
                            object_mode: str = DEFAULT_OBJECT_MODE, wrist: str = "estimate", side: str | None = None,
-                           segmenter=None, keypoints=None, resolver=None, svho=None):
-    """``hoi reconstruct FRAME_DIR`` on images and cameras alone → (Result, details)."""
+                           segmenter=None, keypoints=None, resolver=None, svho=None, prior: dict | None = None):
+    """``hoi reconstruct FRAME_DIR`` on images and cameras alone → (Result, details).
+
+    ``prior`` (``hoi reconstruct --prior``): {"checkpoint": G-HOP checkpoint or None (shipped), "category":
+    a category name or None (unconditional), "steps": refinement steps} — the object (and θ) refined by the
+    G-HOP prior on its 64³ grid from this route's hull (:func:`refine_with_prior`, docs/ghop.md)."""
     from hoi_core import __version__
     from hoi_core.result import Mesh, Result, View
 
@@ -339,9 +343,14 @@ def reconstruct_image_only(frame, views: str | None = None, est: Estimator | Non
     if wrist == "gt":
         from hoi_core.data.frames import frame_wTh
         wTh_gt = frame_wTh(frame)
+    if prior is not None and side != "right":
+        raise InputError("--prior: the G-HOP prior's hand channels are the right hand's (a left hand is not supported)")
     p2d = predict_2d(est, vdata)
     r = estimate(est, vdata, p2d, None, side, object_mode, wTh_gt)
     fit = r["fit"]
+    if prior is not None:
+        r = refine_with_prior(est, vdata, p2d, r, **prior)
+        object_mode = f"{object_mode}+ghop"
     timings = {"load_models_s": t_load, **p2d.timings, **r["timings"]}
     timings["total_s"] = time.perf_counter() - t_all
     timings = {k: round(float(v), 4) for k, v in timings.items()}
@@ -361,10 +370,49 @@ def reconstruct_image_only(frame, views: str | None = None, est: Estimator | Non
         side=side, views=[View(v.name, v.width, v.height, v.K, v.cTw, v.image_path) for v in vdata],
         source=source, timings=timings, versions=_versions(__version__),
         hand_params={"model": "builtin", "global_orient": fit.global_orient.tolist(),
-                     "hand_pose": fit.hand_pose.tolist(), "betas": fit.betas.tolist(),
-                     "transl": fit.transl.tolist()},
-        joints_w=fit.joints_w)
+                     "hand_pose": np.asarray(r.get("hand_pose", fit.hand_pose)).tolist(),
+                     "betas": fit.betas.tolist(), "transl": fit.transl.tolist()},
+        joints_w=r.get("joints_w", fit.joints_w))
+    if "prior" in r:
+        result.source["prior"] = r["prior"]
     return result, {"estimate": r, "views2d": p2d, "views": vdata}
+
+
+def refine_with_prior(est: Estimator, vdata, p2d: Views2D, r: dict, checkpoint=None, category: str | None = None,
+                      steps: int = 40, seed: int = 0) -> dict:
+    """The estimate ``r`` (of every view in ``vdata``) with its object and articulation refined by the
+    G-HOP prior (:func:`hoi_core.prior.guided.refine`): the occlusion-aware hull on the prior's 64³ grid
+    is the start and its free space a hard constraint; the hand frame and shape stay the fit's. Returns
+    ``r`` with "object", "hand", "hand_pose", "joints_w", "prior" and the timing ``prior_s`` replaced/added."""
+    import torch
+
+    from hoi_core.geometry.marching import grid_to_mesh
+    from hoi_core.prior.guided import GuidedSettings, refine
+    from hoi_core.prior.sample import load_prior
+
+    t0 = time.perf_counter()
+    model, _ = load_prior(checkpoint)
+    model.eval()
+    fit, wTh = r["fit"], r["wTh"]
+    h64 = object_from_views(est, vdata, p2d.probs, fit, wTh, "hull", hull_res=model.cfg.res)
+    hull = h64["hull"]
+    out = refine(model, hull.tsdf(model.cfg.trunc), hull, fit.hand_pose, fit.betas, category=category,
+                 settings=GuidedSettings(steps=steps), seed=seed)
+    hand = model.hand_model()
+    with torch.no_grad():
+        ho = hand(hand_pose=torch.as_tensor(out["hand_pose"][None], dtype=hand.template.dtype),
+                  betas=torch.as_tensor(np.asarray(fit.betas)[None], dtype=hand.template.dtype))
+    v_h = ho.vertices[0].double().numpy()
+    j_h = ho.joints[0].double().numpy()
+    r = dict(r)
+    r["object"] = grid_to_mesh(out["tsdf"], hull.grid)
+    r["hand"] = (v_h, np.asarray(fit.faces, np.int64))
+    r["hand_pose"] = out["hand_pose"]
+    r["joints_w"] = j_h @ wTh[:3, :3].T + wTh[:3, 3]
+    r["prior"] = {"checkpoint": str(checkpoint) if checkpoint else "shipped", "category": category,
+                  "steps": int(steps), "losses_init": out["losses_init"], "losses": out["losses"]}
+    r["timings"] = {**r["timings"], "prior_s": time.perf_counter() - t0}
+    return r
 
 
 def _side_of(frame: Path) -> str:

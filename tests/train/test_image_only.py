@@ -168,6 +168,44 @@ def test_eval_multiview_oracle_2d_reaches_the_geometric_bound(rendered, tmp_path
 
 
 @pytest.mark.slow
+def test_reconstruct_with_the_prior(rendered, tmp_path, capsys):
+    """`hoi reconstruct --prior`: the object and θ refined by the shipped G-HOP prior (issue 14 item 6);
+    the Result says so, its hand is the model posed by the refined θ in the fit's hand frame."""
+    from hoi_core.eval.metrics import evaluate_pair
+    from hoi_core.infer.evaluation import gt_meshes_h
+    from hoi_core.result import read_result
+
+    out = tmp_path / "res"
+    assert main(["reconstruct", str(rendered["capture"]), "--prior", "--prior-category", "mug",
+                 "--prior-steps", "2", "--out", str(out)]) == 0
+    res = read_result(out)
+    assert res.source["method"].endswith("+ghop") and res.source["prior"]["category"] == "mug"
+    assert res.source["prior"]["steps"] == 2 and "prior_s" in res.timings
+    assert res.object is not None and len(res.hand_params["hand_pose"]) == 45
+    import torch
+
+    from hoi_core.hand import HandModel
+    hand = HandModel.builtin("right")
+    with torch.no_grad():
+        ho = hand(hand_pose=torch.tensor([res.hand_params["hand_pose"]], dtype=hand.template.dtype),
+                  betas=torch.tensor([res.hand_params["betas"]], dtype=hand.template.dtype))
+    np.testing.assert_allclose(res.hand.vertices, ho.vertices[0].numpy(), atol=1e-5)
+    jw = ho.joints[0].double().numpy() @ res.wTh[:3, :3].T + res.wTh[:3, 3]
+    np.testing.assert_allclose(res.joints_w, jw, atol=1e-5)
+    gt = gt_meshes_h(rendered["frame"])
+    m = evaluate_pair(None, None, (res.object.vertices, res.object.faces), gt["object"], parts=("object",),
+                      align="hand-frame", n=10000, seed=0)
+    assert m["object"]["fscore"]["10mm"] > 0.05, m["object"]      # the chain holds (floor as above)
+    capsys.readouterr()
+    for extra, msg in ((["--prior", "--method", "svho", "--wrist", "gt"], "image-only route"),
+                       (["--prior-category", "mug"], "need --prior"),
+                       (["--prior", "--prior-category", "spaceship"], "spaceship")):
+        assert main(["reconstruct", str(rendered["capture"]), "--out", str(tmp_path / "o"), *extra]) == 2
+        assert msg in capsys.readouterr().err
+    assert not (tmp_path / "o").exists()
+
+
+@pytest.mark.slow
 def test_reconstruct_with_texture_from_images_alone(rendered, tmp_path):
     """`hoi reconstruct --texture`: both parts unwrapped and baked from the capture's own images, the
     segmenter's masks narrowing the views; readable, exportable, and coloured like the capture."""
