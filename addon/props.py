@@ -85,6 +85,13 @@ class HOI_PG_reconstruct(bpy.types.PropertyGroup):
                          description="iHOI: after the object is found, adjust the fitted hand against it (less "
                                      "hand inside the object, fingers touching it). Off: keep the hand as "
                                      "fitted to the photos")
+    prior: BoolProperty(name="Refine with Prior", default=False,
+                        description="Image only: refine the object and the hand's articulation with the shipped "
+                                    "G-HOP interaction prior (about 40 s more; right hands; measured: no gain yet "
+                                    "at 2-4 views, see docs/ghop.md)")
+    prior_category: StringProperty(name="Object Category", default="",
+                                   description="Refine with Prior: the held object's category (e.g. mug, bottle, "
+                                               "bowl); empty: unconditional")
     frame_dir: StringProperty(name="Frame folder", subtype="DIR_PATH",
                               description="A rendered frame folder (DIR/frames/000000); for Image only and "
                                           "iHOI also any folder of photos with cameras "

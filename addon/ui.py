@@ -85,6 +85,10 @@ class HOI_PT_reconstruct(_HOIPanel, bpy.types.Panel):
             layout.prop(s, "checkpoint")
         if s.method == "IHOI":
             layout.prop(s, "refine")
+        if s.method == "IMAGE_ONLY":
+            layout.prop(s, "prior")
+            if s.prior:
+                layout.prop(s, "prior_category")
         layout.prop(s, "source")
         if s.source == "SCENE":
             layout.prop(s, "wrist")

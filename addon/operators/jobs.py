@@ -378,6 +378,10 @@ def method_args(s) -> list[str]:
         args += ["--wrist", "gt"]
     elif s.method == "IHOI" and not s.refine:
         args.append("--no-refine")
+    elif s.method == "IMAGE_ONLY" and s.prior:
+        args.append("--prior")      # the shipped prior; a bad category fails the job with hoi's message
+        if s.prior_category.strip():
+            args += ["--prior-category", s.prior_category.strip()]
     return args
 
 

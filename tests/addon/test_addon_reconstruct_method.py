@@ -99,6 +99,17 @@ def test_frame_folder_command_line_per_method(recorder, tmp_path):
         assert (a.object_mode, a.res, a.per_view) == (None, None, False)
         seen[(method, refine, bool(checkpoint))] = argv
     assert "--no-refine" in seen[("IHOI", False, True)] and "--no-refine" not in seen[("IHOI", True, False)]
+    assert not any("--prior" in argv for argv in seen.values())            # off by default
+    # Refine with Prior (Image only): the shipped G-HOP prior, with the category when one is typed
+    s.method, s.texture = "IMAGE_ONLY", False
+    for i, cat in enumerate(("", " mug ")):
+        s.prior, s.prior_category, s.out_dir = True, cat, str(tmp_path / f"p{i}")
+        a = _cli(_start(jobs, ctx)[3:])
+        assert (a.prior, a.prior_category) == ("", cat.strip() or None)
+    s.method = "IHOI"                                                       # not an iHOI option
+    s.out_dir = str(tmp_path / "p2")
+    assert _cli(_start(jobs, ctx)[3:]).prior is None
+    s.prior = False
     assert not (tmp_path / "r0").exists()  # nothing ran
 
 
@@ -254,6 +265,7 @@ def test_panel_draws_each_method(registered, method):
             assert props[0] == "method"
             assert ("checkpoint" in props) == (method != "IMAGE_ONLY")
             assert ("refine" in props) == (method == "IHOI")
+            assert ("prior" in props) == (method == "IMAGE_ONLY") and "prior_category" not in props
             assert ("wrist" in props) == (source == "SCENE")
             assert ("frame_dir" in props and "views" in props) == (source == "FRAME")
             assert ("texture_size" in props) == texture and "out_dir" in props
