@@ -87,6 +87,8 @@ def register(sub) -> None:
     p.add_argument("--size", type=int, default=256,
                    help="rendered image size in pixels (default 256, as the shipped 2D networks' training set)")
     p.add_argument("--no-blend", action="store_true", help="skip the .blend and the preview renders")
+    from hoi_core.cli import jsonout
+    jsonout.add(p)
     p.set_defaults(func=run)
 
 
@@ -231,9 +233,15 @@ def run(args) -> int:
     sheet = _contact_sheet(out, frame, previews)
     _done(t0, str(sheet))
     print(f"demo finished in {time.perf_counter() - t_all:.0f} s; outputs in {out}:")
+    outputs = {}
     for name in ("dataset", "results", "metrics.json", "metrics.md", "contact_sheet.png", "demo.blend"):
         if (out / name).exists():
             print(f"  {out / name}")
+            outputs[name] = str(out / name)
+    from hoi_core.cli import jsonout
+    from hoi_core.cli.eval import plain
+    jsonout.emit(args, plain({"out": str(out), "outputs": outputs, "seconds": time.perf_counter() - t_all,
+                              "frame": metrics["frame"], "rows": metrics["rows"]}))
     return 0
 
 

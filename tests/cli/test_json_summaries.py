@@ -187,7 +187,7 @@ def test_doctor_reports_broken_module(monkeypatch, capsys):
     assert obj["ok"] is False and obj["problems"] >= 1 and row["ok"] is False and "make venv" in row["message"]
 
 
-def test_every_command_but_demo_takes_json():
+def test_every_command_takes_json():
     """The issue's list, kept true: a new command without ``--json`` fails here."""
     import argparse
 
@@ -203,4 +203,4 @@ def test_every_command_but_demo_takes_json():
 
     commands = dict(leaves(build_parser(), ""))
     assert len(commands) > 30 and "train ghop" in commands and "eval views2d" in commands
-    assert sorted(n for n, opts in commands.items() if "--json" not in opts) == ["demo"]
+    assert sorted(n for n, opts in commands.items() if "--json" not in opts) == []

@@ -14,10 +14,15 @@ from hoi_core.result import read_result
 
 
 @pytest.mark.slow
-def test_demo_end_to_end(trained, tmp_path):
+def test_demo_end_to_end(trained, tmp_path, capsys):
     out = tmp_path / "demo"
-    rc = main(["demo", "--out", str(out), "--checkpoint", str(trained["svho"]), "--size", "128", "--seed", "5"])
+    rc = main(["demo", "--out", str(out), "--checkpoint", str(trained["svho"]), "--size", "128", "--seed", "5",
+               "--json"])
     assert rc == 0
+    lines = capsys.readouterr().out.strip().splitlines()
+    assert len(lines) == 1                                   # --json: stdout holds only the summary
+    summary = json.loads(lines[0])
+    assert summary["out"] == str(out) and summary["outputs"]["metrics.json"] == str(out / "metrics.json")
     frame = out / "dataset" / "frames" / "000000"
     scene = json.loads((frame / "scene.json").read_text())
     assert scene["object"]["category"] == "mug"  # an unseen category by default
@@ -27,6 +32,8 @@ def test_demo_end_to_end(trained, tmp_path):
 
     metrics = json.loads((out / "metrics.json").read_text())
     rows = metrics["rows"]
+    assert [(r["method"], r["views"], r["alignment"]) for r in summary["rows"]] == [
+        (r["method"], r["views"], r["alignment"]) for r in rows]
     assert [(r["method"], r["views"], r["alignment"]) for r in rows] == [
         (m, n, a) for n in (1, 2, 4, 8) for m in ("image-only", "ihoi", "svho") for a in ("hand-frame", "gf")]
     # the image-only route finds the hand and fits it in at least the multi-view rows
