@@ -47,7 +47,8 @@ def main(argv=None) -> int:
 
     import torch
     torch.set_num_threads(a.threads)
-    from hoi_core.data.frames import frame_wTh, list_frames
+    from hoi_core.data.format import ANNOTATIONS_JSON
+    from hoi_core.data.frames import list_frames, read_json
     from hoi_core.eval.estimate import _gt, _mesh, _metrics, _to_world
     from hoi_core.geometry.marching import grid_to_mesh
     from hoi_core.infer.image_only import (Estimator, HandNotFound, estimate, load_image_views, object_from_views,
@@ -71,8 +72,7 @@ def main(argv=None) -> int:
     t_all = time.perf_counter()
     for fi, frame in enumerate(frames):
         gt = _gt(frame)
-        from hoi_core.data.ground_truth import from_frame
-        cat = from_frame(frame).object_category
+        cat = read_json(frame / ANNOTATIONS_JSON, "annotations").get("object", {}).get("category")
         cat = None if a.unconditional or cat not in CATEGORIES else cat
         vdata = load_image_views(frame, None)
         p2d = predict_2d(est, vdata)
@@ -124,8 +124,7 @@ def main(argv=None) -> int:
     print("|---|---|---|---|---|---|---|---|---|---|---|")
     summary = []
     for (name, v), rs in sorted(rows.items(), key=lambda kv: (kv[0][1], kv[0][0])):
-        m = {k: float(np.mean(vals)) if np.isfinite(vals := [x[k] for x in rs]).any() and
-             not np.isnan(vals).any() else float("nan") for k in rs[0]}
+        m = {k: float(np.mean([x[k] for x in rs])) for k in rs[0]}     # NaN seconds stay NaN
         summary.append({"row": name, "views": v, "n": len(rs), **m})
         sec = "—" if np.isnan(m["seconds"]) else f"{m['seconds']:.1f}"
         print(f"| {name} | {v} | {m['object_fscore@5mm']:.3f} | {m['object_fscore@10mm']:.3f} | "

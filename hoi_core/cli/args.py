@@ -132,7 +132,6 @@ def in_shard(index: int, shard) -> bool:
     return shard is None or int(index) % shard[1] == shard[0]
 
 
-
 class _Renamed(argparse.Action):
     """The old spelling of a renamed option: stores into the new option's ``dest`` and says once, on
     stderr, which name to use (the old one keeps working for scripts written against it)."""
@@ -143,8 +142,9 @@ class _Renamed(argparse.Action):
 
     def __call__(self, parser, namespace, values, option_string=None):
         import sys
-        print(f"hoi: warning: {option_string} is deprecated in `{parser.prog}`: use {self.new} "
-              f"(--views is reserved for choosing views, e.g. `hoi reconstruct --views 0,2,5`)",
+        why = (" (--views is reserved for choosing views, e.g. `hoi reconstruct --views 0,2,5`)"
+               if option_string == "--views" else "")
+        print(f"hoi: warning: {option_string} is deprecated in `{parser.prog}`: use {self.new}{why}",
               file=sys.stderr)
         setattr(namespace, self.dest, values)
 

@@ -33,7 +33,7 @@ def register(sub):
                         "shipped one, or CKPT; right hands; docs/ghop.md — measured: no gain yet at 2-4 views)")
     p.add_argument("--prior-category", default=None, metavar="NAME",
                    help="--prior: the object's category (default: unconditional)")
-    p.add_argument("--prior-steps", type=positive_int, default=40, help="--prior: refinement steps (default 40)")
+    p.add_argument("--prior-steps", type=positive_int, default=None, help="--prior: refinement steps (default 40)")
     p.add_argument("--segmenter", default=None, help="segmenter checkpoint (default: shipped)")
     p.add_argument("--keypoints", default=None, help="keypoint checkpoint (default: shipped)")
     p.add_argument("--resolver", default=None, help="hull resolver checkpoint (default: shipped)")
@@ -77,11 +77,15 @@ def cmd_reconstruct(args) -> int:
     if args.prior is not None:
         if method != "image-only":
             raise InputError("--prior applies to the image-only route (the default --method) only")
+        if args.prior and not Path(args.prior).is_file():                 # before minutes of work
+            raise InputError(f"--prior {args.prior}: no such checkpoint file")
         if args.prior_category is not None:
             from hoi_core.prior.sample import category_index
             category_index(args.prior_category)          # a bad name fails before minutes of work
-        prior = {"checkpoint": args.prior or None, "category": args.prior_category, "steps": args.prior_steps}
-    elif args.prior_category is not None or args.prior_steps != 40:
+        prior = {"checkpoint": args.prior or None, "category": args.prior_category}
+        if args.prior_steps is not None:
+            prior["steps"] = args.prior_steps
+    elif args.prior_category is not None or args.prior_steps is not None:
         raise InputError("--prior-category and --prior-steps need --prior")
     progress_lines.emit("reconstruct", 0, steps, method=method)
     if method == "ihoi":

@@ -44,10 +44,6 @@ class HandNotFound(HoiError):
 # ---------------------------------------------------------------------------------------------
 # inputs
 
-def _rigid_ok(T) -> bool:
-    return is_rigid(T)  # the one rigid check (hoi_core.geometry.transforms, RIGID_TOL)
-
-
 def check_cameras(views: list[ViewData]) -> None:
     """Clear errors for cameras that cannot describe one calibrated rig: a malformed K, a non-rigid
     cTw, an image whose size disagrees with its camera (checked by ``load_view``), two views with the
@@ -60,7 +56,7 @@ def check_cameras(views: list[ViewData]) -> None:
             check_K(v.K, f"{where}: K")
         except ValueError as e:
             raise InputError(str(e)) from None
-        if not _rigid_ok(v.cTw):
+        if not is_rigid(v.cTw):
             raise InputError(f"{where}: cTw is not a rigid transform (rotation not orthonormal with det 1, "
                              "or last row not 0 0 0 1); give world → OpenCV camera extrinsics")
         if v.width < 8 or v.height < 8:

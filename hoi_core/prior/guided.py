@@ -33,6 +33,7 @@ import numpy as np
 import torch
 
 from hoi_core.errors import InputError
+from hoi_core.prior.sds import frozen_weights, sds_parts
 
 
 @dataclass(frozen=True)
@@ -61,22 +62,6 @@ class GuidedSettings:
         if not 0.0 <= self.t_min <= self.t_max <= 1.0:
             raise InputError(f"prior-guided refinement: need 0 <= t_min <= t_max <= 1, got {self.t_min}, {self.t_max}")
         return self
-
-
-def _sds(model, x0, frac, cat, guidance, gen):
-    """(x0 − x̂₀)² per part (object latents, hand channels) at timestep frac·T, x̂₀ without gradient."""
-    T = model.cfg.timesteps
-    tt = torch.full((x0.shape[0],), min(T - 1, max(0, int(round(frac * (T - 1))))), dtype=torch.long)
-    noise = torch.randn(x0.shape, generator=gen)
-    if cat == model.null_category:
-        guidance = 1.0
-    with torch.no_grad():
-        x_t = model.diffusion.q_sample(x0.detach(), tt, noise)
-        x0_hat = model.clamp_x0(model.predict(x_t, tt, torch.full((x0.shape[0],), cat, dtype=torch.long),
-                                              guidance)[0])
-    d = (x0 - x0_hat) ** 2
-    zc = model.cfg.z_channels
-    return d[:, :zc].mean(), d[:, zc:].mean()
 
 
 def refine(model, tsdf0: np.ndarray, hull, hand_pose0: np.ndarray, betas: np.ndarray | None = None,
@@ -116,35 +101,28 @@ def refine(model, tsdf0: np.ndarray, hull, hand_pose0: np.ndarray, betas: np.nda
         groups.append({"params": [theta], "lr": st.lr_pose})
     opt = torch.optim.Adam(groups)
     base = [g["lr"] for g in opt.param_groups]
-    frozen = [(q, q.requires_grad) for q in model.parameters()]
-    for q, _ in frozen:
-        q.requires_grad_(False)
     hist = []
     hand_fixed = None if st.refine_hand else model.hand_field(th0, be).detach()
 
-    def terms(phi, th, frac):
-        x0 = torch.cat([model.encode_object(phi), hand_fixed if hand_fixed is not None
-                        else model.hand_field(th, be).to(phi.dtype)], 1)
-        lo, lh = _sds(model, x0, frac, cat, st.guidance, gen)
-        lf = (torch.relu(st.free_margin - phi[0][free]) ** 2).mean() / cfg.trunc ** 2 if bool(free.any()) \
-            else phi.new_zeros(())
-        return lo, lh, lf
+    def x0_of(phi, th):
+        hand = hand_fixed if hand_fixed is not None else model.hand_field(th, be).to(phi.dtype)
+        return torch.cat([model.encode_object(phi), hand], 1)
+
+    def free_term(phi):
+        if not bool(free.any()):
+            return phi.new_zeros(())
+        return (torch.relu(st.free_margin - phi[0][free]) ** 2).mean() / cfg.trunc ** 2
 
     def score(phi, th):
         """The terms with x̂₀ averaged over fixed timesteps and noises (same draws before and after)."""
         g = torch.Generator().manual_seed(int(seed) + 1)
-        acc = np.zeros(3)
-        fracs = np.linspace(st.t_min, st.t_max, 3)
-        for frac in fracs:
-            for _ in range(2):
-                x0 = torch.cat([model.encode_object(phi), model.hand_field(th, be).to(phi.dtype)], 1)
-                lo, lh = _sds(model, x0, float(frac), cat, st.guidance, g)
-                acc += [float(lo), float(lh), 0.0]
-        acc /= 2 * len(fracs)
-        lf = (torch.relu(st.free_margin - phi[0][free]) ** 2).mean() / cfg.trunc ** 2 if bool(free.any()) else 0.0
-        return {"prior_obj": float(acc[0]), "prior_hand": float(acc[1]), "free": float(lf)}
+        x0 = x0_of(phi, th)
+        parts = [sds_parts(model, x0, float(frac), cat, st.guidance, g)
+                 for frac in np.linspace(st.t_min, st.t_max, 3) for _ in range(2)]
+        return {"prior_obj": float(np.mean([float(o.mean()) for o, _ in parts])),
+                "prior_hand": float(np.mean([float(h.mean()) for _, h in parts])), "free": float(free_term(phi))}
 
-    try:
+    with frozen_weights(model):
         with torch.no_grad():
             losses_init = score(phi0_t, th0)
         for k in range(st.steps):
@@ -153,7 +131,8 @@ def refine(model, tsdf0: np.ndarray, hull, hand_pose0: np.ndarray, betas: np.nda
                 g["lr"] = b * 0.5 * (1 + math.cos(math.pi * u))
             frac = st.t_max + (st.t_min - st.t_max) * u
             phi = (phi0_t + delta).clamp(-cfg.trunc, cfg.trunc)
-            lo, lh, lf = terms(phi, theta, frac)
+            lo, lh = (x.mean() for x in sds_parts(model, x0_of(phi, theta), frac, cat, st.guidance, gen))
+            lf = free_term(phi)
             loss = st.w_prior * (lo + lh) + st.w_free * lf + st.w_data * (delta ** 2).mean() / cfg.trunc ** 2
             if st.refine_hand:
                 loss = loss + st.w_pose * ((theta - th0) ** 2).sum() + st.w_limits * limits.penalty(theta).sum()
@@ -166,9 +145,6 @@ def refine(model, tsdf0: np.ndarray, hull, hand_pose0: np.ndarray, betas: np.nda
             th = torch.as_tensor(limits.clamp(theta.detach()), dtype=torch.float32)
             phi = (phi0_t + delta).clamp(-cfg.trunc, cfg.trunc)
             losses = score(phi, th)
-    finally:
-        for q, req in frozen:
-            q.requires_grad_(req)
     out = carve(phi[0].numpy(), hull)
     return {"tsdf": out.astype(np.float32), "hand_pose": th[0].double().numpy(), "history": hist,
             "losses_init": losses_init, "losses": losses,

@@ -20,6 +20,7 @@ optimisation, exact scoring and simulation then run on them unchanged.
 """
 from __future__ import annotations
 
+import contextlib
 import math
 from dataclasses import dataclass
 
@@ -67,8 +68,6 @@ class InteractionEnergy:
         cfg = model.cfg
         from hoi_core.geometry.grid_torch import voxel_centres_n
         self.points_h = voxel_centres_n(cfg.res) * (cfg.grid_side / 2) + torch.tensor(cfg.grid_center)
-        zc = cfg.z_channels
-        self.zc = zc
 
     def tsdf(self, r: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
         """(B, R, R, R) object TSDF (metres) in the hand frame of each candidate (hTo = [R(r), t])."""
@@ -86,19 +85,8 @@ class InteractionEnergy:
     def sds_loss(self, x0: torch.Tensor, frac: float, guidance: float, w_obj: float, w_hand: float,
                  generator=None) -> torch.Tensor:
         """(B,) SDS losses at timestep ``frac`` · T (x̂₀ held fixed)."""
-        m = self.model
-        B = x0.shape[0]
-        T = m.cfg.timesteps
-        tt = torch.full((B,), min(T - 1, max(0, int(round(frac * (T - 1))))), dtype=torch.long)
-        noise = torch.randn(x0.shape, generator=generator)
-        if self.cat == m.null_category:
-            guidance = 1.0                    # unconditional already: no second pass
-        with torch.no_grad():
-            x_t = m.diffusion.q_sample(x0.detach(), tt, noise)
-            x0_hat = m.clamp_x0(m.predict(x_t, tt, torch.full((B,), self.cat, dtype=torch.long), guidance)[0])
-        d = (x0 - x0_hat) ** 2
-        zc = self.zc
-        return w_obj * d[:, :zc].mean(dim=(1, 2, 3, 4)) + w_hand * d[:, zc:].mean(dim=(1, 2, 3, 4))
+        d_obj, d_hand = sds_parts(self.model, x0, frac, self.cat, guidance, generator)
+        return w_obj * d_obj + w_hand * d_hand
 
     @torch.no_grad()
     def rank_loss(self, x0: torch.Tensor, st: SDSSettings, generator=None) -> torch.Tensor:
@@ -110,6 +98,38 @@ class InteractionEnergy:
                 tot += self.sds_loss(x0, frac, st.guidance, st.w_obj, st.w_hand, generator)
                 n += 1
         return tot / n
+
+
+@contextlib.contextmanager
+def frozen_weights(model):
+    """The model's parameters without gradients inside the block (restored after): score distillation
+    optimises the inputs, never the prior."""
+    frozen = [(q, q.requires_grad) for q in model.parameters()]
+    for q, _ in frozen:
+        q.requires_grad_(False)
+    try:
+        yield
+    finally:
+        for q, req in frozen:
+            q.requires_grad_(req)
+
+
+def sds_parts(model, x0: torch.Tensor, frac: float, category: int, guidance: float,
+              generator=None) -> tuple[torch.Tensor, torch.Tensor]:
+    """The SDS terms of interaction grids x0 (B, C, L³) at timestep ``frac`` · T: ((B,) object-latent
+    part, (B,) hand part) of ‖x0 − x̂₀‖², the guided x̂₀(x_t) of the prior held fixed (no gradient)."""
+    B = x0.shape[0]
+    T = model.cfg.timesteps
+    tt = torch.full((B,), min(T - 1, max(0, int(round(frac * (T - 1))))), dtype=torch.long)
+    noise = torch.randn(x0.shape, generator=generator)
+    if category == model.null_category:
+        guidance = 1.0                    # unconditional already: no second pass
+    with torch.no_grad():
+        x_t = model.diffusion.q_sample(x0.detach(), tt, noise)
+        x0_hat = model.clamp_x0(model.predict(x_t, tt, torch.full((B,), category, dtype=torch.long), guidance)[0])
+    d = (x0 - x0_hat) ** 2
+    zc = model.cfg.z_channels
+    return d[:, :zc].mean(dim=(1, 2, 3, 4)), d[:, zc:].mean(dim=(1, 2, 3, 4))
 
 
 def random_rotations(rng: np.random.Generator, n: int) -> np.ndarray:
@@ -156,14 +176,8 @@ def propose(model, vertices, faces, category: str | None, n: int, rng: np.random
     base = [g["lr"] for g in opt.param_groups]
     hist = []
     model.eval()
-    frozen = [(q, q.requires_grad) for q in model.parameters()]
-    for q, _ in frozen:                  # gradients flow to θ, r, t only (no weight gradients to compute)
-        q.requires_grad_(False)
-    try:
+    with frozen_weights(model):          # gradients flow to θ, r, t only (no weight gradients to compute)
         return _run(model, energy, st, opt, base, theta, r, t, be, gen, hist)
-    finally:
-        for q, req in frozen:
-            q.requires_grad_(req)
 
 
 def _run(model, energy, st, opt, base, theta, r, t, be, gen, hist) -> dict:

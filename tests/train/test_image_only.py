@@ -199,7 +199,8 @@ def test_reconstruct_with_the_prior(rendered, tmp_path, capsys):
     capsys.readouterr()
     for extra, msg in ((["--prior", "--method", "svho", "--wrist", "gt"], "image-only route"),
                        (["--prior-category", "mug"], "need --prior"),
-                       (["--prior", "--prior-category", "spaceship"], "spaceship")):
+                       (["--prior", "--prior-category", "spaceship"], "spaceship"),
+                       (["--prior", str(tmp_path / "none.safetensors")], "no such checkpoint")):
         assert main(["reconstruct", str(rendered["capture"]), "--out", str(tmp_path / "o"), *extra]) == 2
         assert msg in capsys.readouterr().err
     assert not (tmp_path / "o").exists()
