@@ -101,9 +101,17 @@ class Raycaster:
 
         Only the pixels inside the bounding box of the projected vertices are cast (all of them when a
         vertex lies behind the camera)."""
+        labels, depth, _ = self.render_hits(K, cTw, width, height)
+        return labels, depth
+
+    def render_hits(self, K, cTw, width: int, height: int, window=None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """:meth:`render` plus the index (H,W) int64 of the triangle hit at each pixel (into
+        ``self.faces``; -1 where nothing is hit), for shading. ``window`` = (u0, u1, v0, v1) pixels
+        casts only the rays inside that box (outside it: nothing hit)."""
         K, T, W, H = _check_camera(K, cTw, width, height)
         labels = np.zeros((H, W), dtype=np.uint8)
         depth = np.zeros((H, W), dtype=np.float32)
+        faces = np.full((H, W), -1, dtype=np.int64)
         pc = self.vertices @ T[:3, :3].T + T[:3, 3]
         if np.all(pc[:, 2] > 1e-9):
             u = K[0, 0] * pc[:, 0] / pc[:, 2] + K[0, 2]
@@ -112,8 +120,11 @@ class Raycaster:
             v0, v1 = max(0, int(np.floor(w.min())) - 1), min(H, int(np.ceil(w.max())) + 1)
         else:
             u0, u1, v0, v1 = 0, W, 0, H
+        if window is not None:
+            u0, u1 = max(u0, int(window[0])), min(u1, int(window[1]))
+            v0, v1 = max(v0, int(window[2])), min(v1, int(window[3]))
         if u0 >= u1 or v0 >= v1:
-            return labels, depth
+            return labels, depth, faces
         R, t = T[:3, :3], T[:3, 3]
         uu, vv = np.meshgrid((np.arange(u0, u1) + 0.5 - K[0, 2]) / K[0, 0],
                              (np.arange(v0, v1) + 0.5 - K[1, 2]) / K[1, 1])
@@ -124,6 +135,7 @@ class Raycaster:
         hit = tri >= 0
         lab_box = np.zeros(len(d), dtype=np.uint8)
         dep_box = np.zeros(len(d), dtype=np.float32)
+        tri_box = np.full(len(d), -1, dtype=np.int64)
         if hit.any():
             ti = tri[hit]
             n = self._n[ti]
@@ -136,9 +148,11 @@ class Raycaster:
             idx = np.nonzero(hit)[0]
             lab_box[idx[ok]] = self.face_label[ti[ok]]
             dep_box[idx[ok]] = z[ok]
+            tri_box[idx[ok]] = ti[ok]
         labels[v0:v1, u0:u1] = lab_box.reshape(v1 - v0, u1 - u0)
         depth[v0:v1, u0:u1] = dep_box.reshape(v1 - v0, u1 - u0)
-        return labels, depth
+        faces[v0:v1, u0:u1] = tri_box.reshape(v1 - v0, u1 - u0)
+        return labels, depth, faces
 
     def render_views(self, cameras) -> list[tuple[np.ndarray, np.ndarray]]:
         """[(labels, depth)] for a list of camera dicts with ``K``, ``cTw``, ``width``, ``height``."""

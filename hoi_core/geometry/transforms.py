@@ -90,6 +90,17 @@ def random_rotation(rng: np.random.Generator, sigma_rad: float) -> np.ndarray:
     return np.asarray(rodrigues(rng.normal(size=(1, 3)) * sigma_rad)).reshape(3, 3)
 
 
+def uniform_rotation(rng: np.random.Generator) -> np.ndarray:
+    """A uniformly random 3×3 rotation: the matrix of a unit quaternion ``rng.normal(size=4)`` normalised
+    (w, x, y, z) — four normal draws, the sdf bank's and the synthetic views' rotations."""
+    q = rng.normal(size=4)
+    q /= np.linalg.norm(q)
+    w, x, y, z = q
+    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+                     [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+                     [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
+
+
 def axis_angle_to_matrix(aa) -> np.ndarray:
     """One axis-angle (3,) → rotation 3×3, exactly I below 1e-12 rad (scalar ``math`` sine and
     cosine: the scene sampler's rotations, bit for bit). Batches: :func:`rodrigues`."""

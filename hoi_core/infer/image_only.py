@@ -159,7 +159,7 @@ def predict_2d(est: Estimator, views: list[ViewData]) -> Views2D:
     have = [i for i, b in enumerate(boxes) if b is not None]
     if have:
         with torch.inference_mode():
-            u, c = est.keypoints.predict_many([views[i].image for i in have], [boxes[i] for i in have])
+            u, c = est.keypoints.predict_recentred([views[i].image for i in have], [boxes[i] for i in have])
         uv[have] = u
         conf[have] = c
     t2 = time.perf_counter()

@@ -27,6 +27,7 @@ from hoi_core.models.resnet import IMAGENET_MEAN, IMAGENET_STD, ResNet18
 
 KIND = "keypoints"
 STRIDE = 4
+RECENTRE_ROUNDS = 1     # predictions re-cropped around their own joints (predict_recentred)
 
 
 def _cbr(cin, cout):
@@ -74,6 +75,15 @@ def hand_box(hand_prob: np.ndarray, box_scale: float = 1.6, min_side: float = 24
     x0, x1, y0, y1 = xs.min(), xs.max() + 1, ys.min(), ys.max() + 1
     side = max(float(max(x1 - x0, y1 - y0)) * box_scale, float(min_side))
     return 0.5 * (x0 + x1), 0.5 * (y0 + y1), side
+
+
+def joints_box(uv: np.ndarray, box_scale: float = 1.6, min_side: float = 24.0):
+    """Square crop box (cx, cy, side) around 2D joints (21, 2): their bounding box, squared and scaled by
+    ``box_scale`` about its centre, at least ``min_side`` pixels (the re-centred crop)."""
+    uv = np.asarray(uv, np.float64)
+    lo, hi = uv.min(0), uv.max(0)
+    side = max(float((hi - lo).max()) * box_scale, float(min_side))
+    return 0.5 * (lo[0] + hi[0]), 0.5 * (lo[1] + hi[1]), side
 
 
 def crop_images(images: torch.Tensor, boxes: torch.Tensor, size: int) -> torch.Tensor:
@@ -174,6 +184,18 @@ class KeypointNet(nn.Module):
         b = np.asarray(boxes, dtype=np.float64)
         uv = from_crop(out["uv"].double().cpu().numpy(), b, S)
         return uv, torch.sigmoid(out["conf_logit"]).cpu().numpy()
+
+    @torch.no_grad()
+    def predict_recentred(self, images: list[np.ndarray], boxes: list, rounds: int = RECENTRE_ROUNDS):
+        """:meth:`predict_many`, then ``rounds`` times again in a box re-centred on the predicted joints
+        (their bounding box, squared and scaled by ``box_scale``, at least ``min_box_px``): a hand box
+        from a poor mask (half the hand, or the hand and what it holds) gets the crop the network was
+        trained on. Returns (uv, conf) of the last round."""
+        uv, conf = self.predict_many(images, boxes)
+        for _ in range(int(rounds)):
+            boxes = [joints_box(u, self.cfg.box_scale, self.cfg.min_box_px) for u in uv]
+            uv, conf = self.predict_many(images, boxes)
+        return uv, conf
 
     # -- checkpoint ------------------------------------------------------------------------------
     def save(self, path, info: dict | None = None) -> None:

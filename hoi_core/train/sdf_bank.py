@@ -41,6 +41,7 @@ from hoi_core.atomic import write_text as atomic_write_text
 from hoi_core.data import format as fmt
 from hoi_core.data.frames import read_json as _read_json
 from hoi_core.data.frames import sdf_name
+from hoi_core.geometry.transforms import uniform_rotation
 
 BANK_FORMAT = "hoi-sdf-bank"
 BANK_VERSION = 1
@@ -129,15 +130,6 @@ def _object_center(frame: Path, hTw: np.ndarray) -> np.ndarray:
     return 0.5 * (v.min(0) + v.max(0))
 
 
-def _random_rotation(rng: np.random.Generator) -> np.ndarray:
-    q = rng.normal(size=4)
-    q /= np.linalg.norm(q)
-    w, x, y, z = q
-    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-                     [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-                     [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
-
-
 PALM_CENTER = np.array([0.045, 0.0, -0.015])  # hand frame (m): between wrist and MCPs, palm side
 
 
@@ -191,7 +183,7 @@ def make_sample(i: int, seed: int, st: BankSettings, templates: list[Template], 
     v_o = np.asarray(obj.vertices, dtype=np.float64)
     R = tpl.hTo[:3, :3]
     if r_p.random() < st.rotate_prob:
-        R = _random_rotation(r_p)
+        R = uniform_rotation(r_p)
     v = v_o @ R.T
     v += tpl.o_center + r_p.normal(0.0, st.offset_std, 3) - 0.5 * (v.min(0) + v.max(0))
     v = _resolve_overlap(v_h, v, np.asarray(obj.faces, dtype=np.int64))

@@ -149,9 +149,25 @@ def _seg_batch(bank: ViewBank, idx, S: int, gen, augment: bool, device, crop: in
     return x, m
 
 
+BG_OR_TABLE = 5   # a segmenter target of the synthetic views: background or table (they have no table)
+
+
 def seg_loss(logits, target, weights):
+    """Class-weighted cross-entropy + soft Dice on hand/object/distractor. A target pixel of
+    :data:`BG_OR_TABLE` scores the summed probability of background and table (synthetic views
+    composite a picture that may be either)."""
+    import torch
     import torch.nn.functional as F
-    ce = F.cross_entropy(logits, target, weight=weights)
+    either = target == BG_OR_TABLE
+    if not bool(either.any()):
+        ce = F.cross_entropy(logits, target, weight=weights)
+    else:
+        logp = logits.log_softmax(1)
+        t = torch.where(either, 0, target)
+        nll = -logp.gather(1, t[:, None])[:, 0]
+        nll = torch.where(either, -torch.logsumexp(logp[:, [0, 4]], 1), nll)
+        w = weights[t]
+        ce = (nll * w).sum() / w.sum()
     p = logits.softmax(1)
     dice = 0.0
     for c in (1, 2, 3):
@@ -171,16 +187,24 @@ def iou_per_class(pred: np.ndarray, target: np.ndarray, n_classes: int = 5) -> t
 
 def train_segmenter(datasets, out, preset="cpu", steps=3000, batch=8, lr=2e-3, seed=0, split="train",
                     resume=False, ckpt_every=200, log_every=20, device="auto", overrides=None, quiet=False,
-                    crop=160, stop_after: int | None = None, init=None) -> dict:
+                    crop=160, stop_after: int | None = None, init=None, synthetic=None,
+                    synthetic_frac: float = 0.5) -> dict:
+    """Train the segmenter on rendered ``datasets`` and, with ``synthetic`` (as :func:`train_keypoints`),
+    on ray-cast synthetic views too (``round(batch × synthetic_frac)`` windows a batch; their
+    background pixels are :data:`BG_OR_TABLE`)."""
     import torch
     from hoi_core.models.configs import segmenter_config
     from hoi_core.models.segmenter import Segmenter
 
     _check_schedule(steps, batch, lr)
+    if not (np.isfinite(synthetic_frac) and 0.0 <= synthetic_frac <= 1.0):
+        raise InputError(f"--synthetic-frac {synthetic_frac}: must be in [0, 1]")
     run = prepare_run(out, resume)
     dev = resolve_device(device)
     t0 = time.perf_counter()
     bank = ViewBank(_frames(datasets, split))
+    syn = _synthetic_source(synthetic, seed)
+    n_syn = int(round(batch * synthetic_frac)) if syn is not None else 0
     t_load = time.perf_counter() - t0
     cfg = segmenter_config(preset, **(overrides or {}))
     torch.manual_seed(seed)
@@ -201,14 +225,21 @@ def train_segmenter(datasets, out, preset="cpu", steps=3000, batch=8, lr=2e-3, s
     prog = Progress(run, steps, start, batch, log_every, quiet)
     info = {"datasets": [str(d) for d in (datasets if isinstance(datasets, (list, tuple)) else [datasets])],
             "split": split, "views": len(bank), "seed": seed, "preset": preset, "load_s": round(t_load, 1),
-            "train_crop": crop, "init": str(init) if init else None}
+            "train_crop": crop, "init": str(init) if init else None,
+            "synthetic": None if syn is None else {"views": len(syn), "per_batch": n_syn,
+                                                   "source": _source_name(synthetic)}}
     if crop < 32 or crop % 16:
         raise InputError(f"--crop {crop}: must be a multiple of 16, at least 32")
+    if syn is not None and syn.size != bank.size:
+        raise InputError(f"synthetic views are {syn.size[0]}x{syn.size[1]}, the datasets' views "
+                         f"{bank.size[0]}x{bank.size[1]}: make them at the datasets' size")
     model.train()
     for step in range(start + 1, steps + 1):
         sched(step)
-        idx = rng.integers(0, len(bank), batch)
-        x, m = _seg_batch(bank, idx, cfg.image_size, gen, True, dev, crop)
+        x, m = _seg_batch(bank, rng.integers(0, len(bank), batch - n_syn), cfg.image_size, gen, True, dev, crop)
+        if n_syn:
+            xs, ms = _seg_batch(syn, rng.integers(0, len(syn), n_syn), cfg.image_size, gen, True, dev, crop)
+            x, m = torch.cat([x, xs]), torch.cat([m, torch.where(ms == 0, BG_OR_TABLE, ms)])
         loss, ce, dice = seg_loss(model(x), m, weights)
         opt.zero_grad(set_to_none=True)
         loss.backward()
@@ -301,21 +332,61 @@ def kp_loss(out, uv, in_crop, vis, cfg, hm_weight: float = 0.5):
                                                  "conf": float(l_conf.detach())}
 
 
+def _usable(bank) -> np.ndarray:
+    """Indices of the views that show the hand (≥ 30 hand pixels and ≥ 10 joints in the image)."""
+    return np.nonzero(np.isfinite(bank.boxes[:, 0]) & (bank.in_image.sum(1) >= 10))[0]
+
+
+def _synthetic_source(synthetic, seed: int):
+    """``synthetic``: None, a count (generated now, seeded by the run's seed), bank path(s) written by
+    :func:`hoi_core.train.synth_views.save_bank`, or a bank."""
+    from hoi_core.train import synth_views
+    if synthetic is None:
+        return None
+    if isinstance(synthetic, (synth_views.SynthBank, ViewBank)):
+        return synthetic
+    if isinstance(synthetic, int) and not isinstance(synthetic, bool):
+        return synth_views.synth_bank(synthetic, seed=seed + 7919)
+    return synth_views.load_bank(synthetic)
+
+
+def _source_name(synthetic):
+    if isinstance(synthetic, (int, str)):
+        return synthetic
+    if isinstance(synthetic, (list, tuple)):
+        return [str(p) for p in synthetic]
+    return "bank"
+
+
 def train_keypoints(datasets, out, preset="cpu", steps=3000, batch=16, lr=2e-3, seed=0, split="train",
                     resume=False, ckpt_every=200, log_every=20, device="auto", overrides=None,
-                    quiet=False, stop_after: int | None = None, init=None) -> dict:
+                    quiet=False, stop_after: int | None = None, init=None, synthetic=None,
+                    synthetic_frac: float = 0.5) -> dict:
+    """Train the keypoint network on rendered ``datasets`` and, with ``synthetic`` (a view count or
+    saved banks, :mod:`hoi_core.train.synth_views`), on ray-cast synthetic views too: each batch then
+    takes ``round(batch × synthetic_frac)`` crops from the synthetic views (all of them when no
+    dataset is given)."""
     import torch
     from hoi_core.models.configs import keypoint_config
     from hoi_core.models.keypoints import KeypointNet
 
     _check_schedule(steps, batch, lr)
+    if not (np.isfinite(synthetic_frac) and 0.0 <= synthetic_frac <= 1.0):
+        raise InputError(f"--synthetic-frac {synthetic_frac}: must be in [0, 1]")
+    if not datasets and synthetic is None:
+        raise InputError("give --dataset, --synthetic, or both")
     run = prepare_run(out, resume)
     dev = resolve_device(device)
     t0 = time.perf_counter()
-    bank = ViewBank(_frames(datasets, split))
-    ok = np.nonzero(np.isfinite(bank.boxes[:, 0]) & (bank.in_image.sum(1) >= 10))[0]
-    if not len(ok):
+    bank = ViewBank(_frames(datasets, split)) if datasets else None
+    syn = _synthetic_source(synthetic, seed)
+    ok = _usable(bank) if bank is not None else np.zeros(0, int)
+    ok_syn = _usable(syn) if syn is not None else np.zeros(0, int)
+    if bank is not None and not len(ok):
         raise InputError("no view shows the hand (≥ 30 hand pixels and ≥ 10 joints in the image)")
+    if syn is not None and not len(ok_syn):
+        raise InputError("no synthetic view shows the hand")
+    n_syn = batch if bank is None else (int(round(batch * synthetic_frac)) if syn is not None else 0)
     t_load = time.perf_counter() - t0
     cfg = keypoint_config(preset, **(overrides or {}))
     torch.manual_seed(seed)
@@ -331,14 +402,21 @@ def train_keypoints(datasets, out, preset="cpu", steps=3000, batch=16, lr=2e-3, 
         start = int(meta["step"])
     sched = _cosine(opt, lr, steps)
     prog = Progress(run, steps, start, batch, log_every, quiet)
-    info = {"datasets": [str(d) for d in (datasets if isinstance(datasets, (list, tuple)) else [datasets])],
+    dsets = [] if not datasets else (datasets if isinstance(datasets, (list, tuple)) else [datasets])
+    info = {"datasets": [str(d) for d in dsets],
             "split": split, "views": int(len(ok)), "seed": seed, "preset": preset, "load_s": round(t_load, 1),
-            "init": str(init) if init else None}
+            "init": str(init) if init else None,
+            "synthetic": None if syn is None else {"views": int(len(ok_syn)), "per_batch": n_syn,
+                                                   "source": _source_name(synthetic)}}
     model.train()
     for step in range(start + 1, steps + 1):
         sched(step)
-        idx = ok[rng.integers(0, len(ok), batch)]
-        crops, uv, in_crop, vis, _ = _kp_batch(bank, idx, cfg, gen, True, dev)
+        parts = []
+        if batch - n_syn > 0:
+            parts.append(_kp_batch(bank, ok[rng.integers(0, len(ok), batch - n_syn)], cfg, gen, True, dev))
+        if n_syn > 0:
+            parts.append(_kp_batch(syn, ok_syn[rng.integers(0, len(ok_syn), n_syn)], cfg, gen, True, dev))
+        crops, uv, in_crop, vis = (torch.cat([p[k] for p in parts]) for k in range(4))
         loss, logs = kp_loss(model(crops), uv, in_crop, vis, cfg)
         opt.zero_grad(set_to_none=True)
         loss.backward()
@@ -387,7 +465,8 @@ def eval_views2d(datasets, segmenter, keypoints, out=None, split="test", max_fra
         if box is None:
             continue
         found += 1
-        uv, conf = kp.predict(bank.rgb[k], box)
+        uv, conf = kp.predict_recentred([bank.rgb[k]], [box])
+        uv, conf = uv[0], conf[0]
         e = np.linalg.norm(uv - bank.joints2d[k], axis=-1)
         errs.extend(e[bank.visible[k]].tolist())
         errs_all.extend(e[bank.in_image[k]].tolist())

@@ -188,3 +188,22 @@ def test_rotation_augmentation_moves_keypoints_with_the_pixels():
             w = ch[ys, xs]
             centre = np.array([(xs * w).sum() / w.sum() + 0.5, (ys * w).sum() / w.sum() + 0.5])
             assert np.abs(centre - uv2[b, k]).max() < 0.35, (b, k, centre, uv2[b, k])
+
+
+def test_recentred_crop_follows_the_predicted_joints():
+    from hoi_core.models.keypoints import KeypointNet, joints_box
+    uv = np.array([[10.0, 20.0], [30.0, 25.0], [20.0, 60.0]])
+    cx, cy, side = joints_box(uv, box_scale=1.5, min_side=10)
+    assert (cx, cy, side) == (20.0, 40.0, 60.0)
+    assert joints_box(np.zeros((21, 2)), 1.6, 24.0) == (0.0, 0.0, 24.0)
+    torch.manual_seed(0)
+    m = KeypointNet("tiny").eval()
+    rng = np.random.default_rng(0)
+    ims = [rng.integers(0, 255, (80, 96, 3), dtype=np.uint8) for _ in range(2)]
+    boxes = [(40.0, 40.0, 50.0), (50.0, 30.0, 40.0)]
+    u0, c0 = m.predict_many(ims, boxes)
+    r0 = m.predict_recentred(ims, boxes, rounds=0)
+    assert np.array_equal(u0, r0[0]) and np.array_equal(c0, r0[1])
+    u1, _ = m.predict_recentred(ims, boxes, rounds=1)
+    again, _ = m.predict_many(ims, [joints_box(u, m.cfg.box_scale, m.cfg.min_box_px) for u in u0])
+    assert np.allclose(u1, again)
