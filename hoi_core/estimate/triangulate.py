@@ -185,17 +185,22 @@ def _refit(A, N, conf, used, Ks, cTws, svd=False):
 
 
 def triangulate(uv, conf, Ks, cTws, min_views: int = 2, thresh_px: float = 6.0,
-                min_conf: float = 0.05) -> Triangulation:
+                min_conf: float = 0.05, noise_scale: float | None = None) -> Triangulation:
     """Triangulate J keypoints seen by V calibrated views (see the module docstring).
 
     uv (V,J,2) pixels (continuous, OpenCV); conf (V,J) in [0,1] (0: not detected; below
     ``min_conf`` or NaN uv: ignored); Ks (V,3,3); cTws (V,4,4) world -> camera. ``thresh_px``:
-    inlier threshold of the pair consensus and of the rejection loop. Fully vectorised: 8 views x
-    21 joints take ~1-2 ms.
+    inlier threshold of the pair consensus and of the rejection loop. ``noise_scale``: when given,
+    the threshold adapts to the keypoints' own noise — ``max(thresh_px, noise_scale × m)`` with m the
+    median reprojection error of the all-view DLTs over every observation (a robust noise level:
+    1–2 px keypoints keep ``thresh_px``; 15 px keypoints would otherwise drop views until two are
+    left). Fully vectorised: 8 views x 21 joints take ~1-2 ms.
     """
     uv, conf, Ks, cTws = _check(uv, conf, Ks, cTws)
     if int(min_views) < 2:
         raise InputError(f"min_views must be at least 2, got {min_views}")
+    if noise_scale is not None and not (np.isfinite(noise_scale) and noise_scale > 0):
+        raise InputError(f"noise_scale must be a positive number, got {noise_scale!r}")
     min_views = int(min_views)
     V, J = uv.shape[:2]
     obs = (np.nan_to_num(conf, nan=0.0) >= min_conf) & (conf > 0) & np.all(np.isfinite(uv), -1)
@@ -206,6 +211,13 @@ def triangulate(uv, conf, Ks, cTws, min_views: int = 2, thresh_px: float = 6.0,
     N = _normal(A)                                               # (V,J,4,4)
     n_obs = obs.sum(0)
     used = obs.copy()
+    if noise_scale is not None and np.any(n_obs >= 3):
+        X0 = _refit(A, N, conf, used, Ks, cTws)
+        uvp0, z0 = _project(np.nan_to_num(X0), Ks, cTws)
+        e0 = np.linalg.norm(uvp0 - uv, axis=-1)
+        ok0 = obs & (n_obs >= 3)[None] & (z0 > 0) & np.all(np.isfinite(X0), -1)[None]
+        if ok0.any():
+            thresh_px = max(float(thresh_px), float(noise_scale) * float(np.median(e0[ok0])))
 
     # --- robust start: exhaustive RANSAC over view pairs
     if V >= 3 and np.any(n_obs >= 3):

@@ -187,7 +187,7 @@ def oracle_2d(frame: Path, vdata, sigma_px: float, seed: int):
         vis = (m[vv, u] == 1) & np.asarray(a.get("joints_in_image", [True] * 21), bool)
         uv.append(j + rng.normal(0, sigma_px, j.shape))
         conf.append(np.where(vis, 0.9, 0.2))
-    return Views2D(probs, [None] * len(vdata), np.asarray(uv), np.asarray(conf))
+    return Views2D(probs, [None] * len(vdata), np.asarray(uv), np.asarray(conf), silhouette_weight=1.0)
 
 
 def _evaluate_subset(est, vdata, p2d, subset, wrist, gt, methods, aligns, n, seed, ablation, estimate,

@@ -167,7 +167,8 @@ def _side(frame) -> str:
 
 def _subset(p2d, sel):
     from hoi_core.infer.image_only import Views2D
-    return Views2D([p2d.probs[i] for i in sel], [p2d.boxes[i] for i in sel], p2d.uv[sel], p2d.conf[sel])
+    return Views2D([p2d.probs[i] for i in sel], [p2d.boxes[i] for i in sel], p2d.uv[sel], p2d.conf[sel],
+                   silhouette_weight=p2d.silhouette_weight)
 
 
 def _svho_row(model, vs, wTh, gt_obj, n, seed, mp):

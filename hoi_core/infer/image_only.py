@@ -37,6 +37,16 @@ OBJECT_MODES = ("hull", "resolver", "resolver+svho")
 DEFAULT_OBJECT_MODE = "hull"   # chosen by measurement, docs/estimate.md
 
 
+#: the triangulation's outlier threshold adapts to the keypoints' noise: max(6 px, 2 × the median
+#: all-view reprojection error) (docs/estimate.md: 8-view joints 36 → 27 mm with the round-4 networks)
+TRI_NOISE_SCALE = 2.0
+#: the hand fit's silhouette terms with the shipped segmenter's masks: off. Its hand IoU is ~0.43 on unseen
+#: objects (a skin-coloured distractor is "hand"), and the silhouette pulled the fitted hand away from the
+#: triangulated joints — 8 views: 64 mm MPJPE with it, 29 mm without (docs/estimate.md, round 4). Exact masks
+#: (``--oracle-2d``) keep weight 1.
+NETWORK_SILHOUETTE_WEIGHT = 0.0
+
+
 class HandNotFound(HoiError):
     """No view shows a hand the networks can find (the message says what was seen)."""
 
@@ -142,26 +152,26 @@ class Views2D:
     uv: np.ndarray         # (V, 21, 2) image pixels (NaN where no hand box)
     conf: np.ndarray       # (V, 21) in [0, 1] (0 where no hand box)
     timings: dict = field(default_factory=dict)
+    #: weight of the hand fit's silhouette and coverage terms for these masks (see NETWORK_SILHOUETTE_WEIGHT)
+    silhouette_weight: float = None
+
+    def __post_init__(self):
+        if self.silhouette_weight is None:
+            self.silhouette_weight = NETWORK_SILHOUETTE_WEIGHT
 
 
 def predict_2d(est: Estimator, views: list[ViewData]) -> Views2D:
     import torch
 
-    from hoi_core.models.keypoints import hand_box
+    from hoi_core.models.keypoints import hand_boxes
     t0 = time.perf_counter()
     with torch.inference_mode():
         probs = est.segmenter.predict([v.image for v in views])
     t1 = time.perf_counter()
     cfg = est.keypoints.cfg
-    boxes = [hand_box(p[..., 1], cfg.box_scale, cfg.min_box_px) for p in probs]
-    uv = np.full((len(views), 21, 2), np.nan)
-    conf = np.zeros((len(views), 21))
-    have = [i for i, b in enumerate(boxes) if b is not None]
-    if have:
-        with torch.inference_mode():
-            u, c = est.keypoints.predict_recentred([views[i].image for i in have], [boxes[i] for i in have])
-        uv[have] = u
-        conf[have] = c
+    cands = [hand_boxes(p[..., 1], cfg.box_scale, cfg.min_box_px) for p in probs]
+    with torch.inference_mode():
+        uv, conf, boxes = est.keypoints.predict_located([v.image for v in views], cands)
     t2 = time.perf_counter()
     return Views2D(probs, boxes, uv, conf, {"segment_s": t1 - t0, "keypoints_s": t2 - t1})
 
@@ -212,7 +222,7 @@ def fit_hand_views(est: Estimator, views: list[ViewData], p2d: Views2D, sel: lis
     t0 = time.perf_counter()
     Ks = np.stack([v.K for v in vs])
     cTws = np.stack([v.cTw for v in vs])
-    tri = triangulate(np.nan_to_num(uv), conf, Ks, cTws) if len(vs) >= 2 else None
+    tri = triangulate(np.nan_to_num(uv), conf, Ks, cTws, noise_scale=TRI_NOISE_SCALE) if len(vs) >= 2 else None
     t1 = time.perf_counter()
     timings["triangulate_s"] = t1 - t0
     fviews = []
@@ -221,11 +231,12 @@ def fit_hand_views(est: Estimator, views: list[ViewData], p2d: Views2D, sel: lis
         fviews.append({"K": v.K, "cTw": v.cTw, "uv": np.nan_to_num(p2d.uv[i]), "conf": p2d.conf[i],
                        "sil": p[..., 1] > 0.5, "occl": (p[..., 2] + p[..., 3]) > 0.5})
     model = est.hand_model(side)
+    w = float(p2d.silhouette_weight)
     if tri is not None:
         fit = fit_hand(model, fviews, joints_w=tri.points, joints_w_valid=tri.valid, prior=est.prior,
-                       steps=fit_steps)
+                       steps=fit_steps, w_sil=w, w_cover=w)
     else:
-        fit = fit_hand(model, fviews, prior=est.prior, steps=fit_steps)
+        fit = fit_hand(model, fviews, prior=est.prior, steps=fit_steps, w_sil=w, w_cover=w)
     timings["fit_s"] = time.perf_counter() - t1
     return fit, tri, timings
 

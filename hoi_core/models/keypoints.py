@@ -28,6 +28,7 @@ from hoi_core.models.resnet import IMAGENET_MEAN, IMAGENET_STD, ResNet18
 KIND = "keypoints"
 STRIDE = 4
 RECENTRE_ROUNDS = 1     # predictions re-cropped around their own joints (predict_recentred)
+HAND_CANDIDATES = 3     # hand blobs tried per view; the keypoint confidence picks one (predict_located)
 
 
 def _cbr(cin, cout):
@@ -42,20 +43,34 @@ def hand_box(hand_prob: np.ndarray, box_scale: float = 1.6, min_side: float = 24
     """Square crop box (cx, cy, side) in image pixels around the largest hand blob, or None.
 
     ``hand_prob`` (H, W): the segmenter's hand probability (or a 0/1 mask). The box is the blob's
-    bounding box, squared and scaled by ``box_scale`` about its centre (fingers hidden by the object
-    lie outside the visible blob), at least ``min_side`` pixels.
+    bounding box (with the blobs close to it: a hand split by the object's handle), squared and scaled
+    by ``box_scale`` about its centre (fingers hidden by the object lie outside the visible blob), at
+    least ``min_side`` pixels.
     """
+    boxes = hand_boxes(hand_prob, box_scale, min_side, thresh, min_pixels, max_candidates=1)
+    return boxes[0] if boxes else None
+
+
+def hand_boxes(hand_prob: np.ndarray, box_scale: float = 1.6, min_side: float = 24.0, thresh: float = 0.5,
+               min_pixels: int = 12, max_candidates: int = HAND_CANDIDATES, min_ratio: float = 0.15) -> list:
+    """Up to ``max_candidates`` crop boxes, one per hand blob (largest first; blobs of at least
+    ``min_ratio`` × the largest one's pixels), each built as :func:`hand_box` builds its box: a skin-
+    coloured distractor may be the largest "hand" blob, and the keypoint net's confidence picks among
+    them (:meth:`KeypointNet.predict_located`)."""
     from scipy import ndimage
 
     m = np.asarray(hand_prob) >= thresh
     if m.sum() < min_pixels:
-        return None
+        return []
     lab, n = ndimage.label(m)
-    if n > 1:
-        sizes = ndimage.sum(m, lab, index=np.arange(1, n + 1))
-        keep = int(np.argmax(sizes)) + 1
-        # also keep blobs close to the largest one (a hand split by the object's handle)
-        sl = ndimage.find_objects(lab)
+    sizes = ndimage.sum(m, lab, index=np.arange(1, n + 1)) if n > 1 else np.array([m.sum()], np.float64)
+    sl = ndimage.find_objects(lab)
+    order = np.argsort(-sizes, kind="stable")
+    out = []
+    for keep0 in order:
+        if len(out) >= max_candidates or sizes[keep0] < max(min_pixels, min_ratio * sizes[order[0]]):
+            break
+        keep = int(keep0) + 1
         y0, y1 = sl[keep - 1][0].start, sl[keep - 1][0].stop
         x0, x1 = sl[keep - 1][1].start, sl[keep - 1][1].stop
         side0 = max(y1 - y0, x1 - x0)
@@ -68,13 +83,14 @@ def hand_box(hand_prob: np.ndarray, box_scale: float = 1.6, min_side: float = 24
             gap = max(ys.start - y1, y0 - ys.stop, xs.start - x1, x0 - xs.stop, 0)
             if gap < 0.5 * side0:
                 sel[k] = True
-        m = sel[lab]
-        if m.sum() < min_pixels:
-            return None
-    ys, xs = np.nonzero(m)
-    x0, x1, y0, y1 = xs.min(), xs.max() + 1, ys.min(), ys.max() + 1
-    side = max(float(max(x1 - x0, y1 - y0)) * box_scale, float(min_side))
-    return 0.5 * (x0 + x1), 0.5 * (y0 + y1), side
+        mb = sel[lab]
+        ys, xs = np.nonzero(mb)
+        bx0, bx1, by0, by1 = xs.min(), xs.max() + 1, ys.min(), ys.max() + 1
+        side = max(float(max(bx1 - bx0, by1 - by0)) * box_scale, float(min_side))
+        box = (0.5 * (bx0 + bx1), 0.5 * (by0 + by1), side)
+        if box not in out:
+            out.append(box)
+    return out
 
 
 def joints_box(uv: np.ndarray, box_scale: float = 1.6, min_side: float = 24.0):
@@ -196,6 +212,25 @@ class KeypointNet(nn.Module):
             boxes = [joints_box(u, self.cfg.box_scale, self.cfg.min_box_px) for u in uv]
             uv, conf = self.predict_many(images, boxes)
         return uv, conf
+
+    @torch.no_grad()
+    def predict_located(self, images: list[np.ndarray], candidates: list[list]):
+        """Per image, :meth:`predict_recentred` in each candidate box (:func:`hand_boxes`) and the
+        prediction of the most confident one (mean joint confidence). Images without a candidate get
+        NaN joints and 0 confidence. Returns (uv (N, 21, 2), conf (N, 21), the chosen boxes)."""
+        flat = [(i, b) for i, c in enumerate(candidates) for b in c]
+        uv = np.full((len(images), self.cfg.n_joints, 2), np.nan)
+        conf = np.zeros((len(images), self.cfg.n_joints))
+        chosen = [None] * len(images)
+        if not flat:
+            return uv, conf, chosen
+        u, c = self.predict_recentred([images[i] for i, _ in flat], [b for _, b in flat])
+        best = np.full(len(images), -1.0)
+        for k, (i, b) in enumerate(flat):
+            score = float(c[k].mean())
+            if score > best[i]:
+                best[i], uv[i], conf[i], chosen[i] = score, u[k], c[k], b
+        return uv, conf, chosen
 
     # -- checkpoint ------------------------------------------------------------------------------
     def save(self, path, info: dict | None = None) -> None:

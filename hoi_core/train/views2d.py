@@ -90,6 +90,7 @@ def _frames(datasets, split):
 
 SEG_ROTATE_DEG = 25.0   # in-plane rotation of half the segmenter's training windows (uniform ±)
 KP_ROTATE_DEG = 35.0    # in-plane rotation of 70 % of the keypoint crops (uniform ±)
+KP_NEGATIVE_FRAC = 0.1  # keypoint crops moved off the hand (confidence target 0 for the joints left out)
 
 
 def colour_jitter(x, gen, amount: float = 0.25):
@@ -289,10 +290,17 @@ def _kp_batch(bank: ViewBank, idx, cfg, gen, augment: bool, device):
     side = np.maximum(np.maximum(b[:, 2] - b[:, 0], b[:, 3] - b[:, 1]), 1.0)
     B = len(idx)
     if augment:
-        r = torch.rand(B, 3, generator=gen, device="cpu").numpy().astype(np.float64)
+        r = torch.rand(B, 6, generator=gen, device="cpu").numpy().astype(np.float64)
         side = side * (1.35 + 0.55 * r[:, 0])
         cx = cx + (r[:, 1] * 2 - 1) * 0.12 * side
         cy = cy + (r[:, 2] * 2 - 1) * 0.12 * side
+        # negatives: a crop of the same size elsewhere (a distractor, the table), 1–3 sides away, so the
+        # confidence learns "no hand here" (it picks the hand among the segmenter's candidate blobs)
+        neg = r[:, 3] < KP_NEGATIVE_FRAC
+        ang = r[:, 4] * 2 * np.pi
+        dist = side * (1.0 + 2.0 * r[:, 5])
+        cx = np.where(neg, cx + np.cos(ang) * dist, cx)
+        cy = np.where(neg, cy + np.sin(ang) * dist, cy)
     else:
         side = side * cfg.box_scale
     side = np.maximum(side, cfg.min_box_px)
@@ -440,7 +448,7 @@ def train_keypoints(datasets, out, preset="cpu", steps=3000, batch=16, lr=2e-3, 
 def eval_views2d(datasets, segmenter, keypoints, out=None, split="test", max_frames=None, quiet=False) -> dict:
     """Mask IoU per class (summed over views) and 2D keypoint error (pixels, visible joints) with the
     pose-free crop (hand box from the predicted mask; no annotation read to predict)."""
-    from hoi_core.models.keypoints import KeypointNet, hand_box
+    from hoi_core.models.keypoints import KeypointNet, hand_boxes
     from hoi_core.models.segmenter import CLASS_NAMES, Segmenter
 
     seg, _ = Segmenter.load(segmenter) if isinstance(segmenter, (str, Path)) else (segmenter, None)
@@ -461,11 +469,11 @@ def eval_views2d(datasets, segmenter, keypoints, out=None, split="test", max_fra
         if not np.isfinite(bank.boxes[k, 0]):
             continue
         n_hand += 1
-        box = hand_box(p[..., 1], kp.cfg.box_scale, kp.cfg.min_box_px)
-        if box is None:
+        cands = hand_boxes(p[..., 1], kp.cfg.box_scale, kp.cfg.min_box_px)
+        if not cands:
             continue
         found += 1
-        uv, conf = kp.predict_recentred([bank.rgb[k]], [box])
+        uv, conf, _ = kp.predict_located([bank.rgb[k]], [cands])
         uv, conf = uv[0], conf[0]
         e = np.linalg.norm(uv - bank.joints2d[k], axis=-1)
         errs.extend(e[bank.visible[k]].tolist())

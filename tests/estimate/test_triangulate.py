@@ -179,3 +179,26 @@ def test_input_errors(scene):
         triangulate(uv, conf, Ks, Ts, min_views=1)
     with pytest.raises(InputError, match="points must have shape"):
         reprojection_errors(X[:, :2], uv, Ks, Ts)
+
+
+def test_noise_scale_adapts_the_threshold_to_noisy_keypoints(scene):
+    """With 12 px keypoints a fixed 6 px threshold drops views until two are left; the adaptive one
+    keeps the views and still rejects a gross outlier view."""
+    X, Ks, Ts, uv = scene
+    rng = np.random.default_rng(3)
+    noisy = uv + rng.normal(0, 12.0, uv.shape)
+    noisy[2] += 150.0                                   # one view is wrong everywhere
+    conf = np.ones(uv.shape[:2])
+    fixed = triangulate(noisy, conf, Ks, Ts)
+    adapt = triangulate(noisy, conf, Ks, Ts, noise_scale=2.0)
+    e_fixed = np.linalg.norm(fixed.points - X, axis=1).mean()
+    e_adapt = np.linalg.norm(adapt.points - X, axis=1).mean()
+    assert adapt.n_used.mean() > fixed.n_used.mean() + 2
+    assert not adapt.used[2].any()                      # the outlier view still goes
+    assert e_adapt < 0.8 * e_fixed, (e_adapt, e_fixed)
+    # good keypoints keep the fixed threshold: the same answer as without noise_scale
+    clean = uv + rng.normal(0, 0.5, uv.shape)
+    a, b = triangulate(clean, conf, Ks, Ts), triangulate(clean, conf, Ks, Ts, noise_scale=2.0)
+    assert np.array_equal(a.used, b.used) and np.allclose(a.points, b.points)
+    with pytest.raises(InputError, match="noise_scale"):
+        triangulate(uv, conf, Ks, Ts, noise_scale=0.0)

@@ -207,3 +207,42 @@ def test_recentred_crop_follows_the_predicted_joints():
     u1, _ = m.predict_recentred(ims, boxes, rounds=1)
     again, _ = m.predict_many(ims, [joints_box(u, m.cfg.box_scale, m.cfg.min_box_px) for u in u0])
     assert np.allclose(u1, again)
+
+
+def test_hand_boxes_gives_each_blob_a_candidate_and_the_confidence_picks_one():
+    from hoi_core.models.keypoints import KeypointNet, hand_box, hand_boxes
+    m = np.zeros((100, 120))
+    m[10:40, 10:40] = 1          # a large skin-coloured distractor
+    m[60:80, 70:90] = 1          # the hand
+    m[2:4, 110:112] = 1          # speckle: below min_ratio × the largest blob
+    c = hand_boxes(m, box_scale=1.5, min_side=10)
+    assert c == [(25.0, 25.0, 45.0), (80.0, 70.0, 30.0)]
+    assert hand_box(m, box_scale=1.5, min_side=10) == c[0]
+    assert hand_boxes(np.zeros((20, 20))) == []
+    torch.manual_seed(0)
+    net = KeypointNet("tiny").eval()
+    rng = np.random.default_rng(1)
+    ims = [rng.integers(0, 255, (100, 120, 3), dtype=np.uint8), np.zeros((100, 120, 3), np.uint8)]
+    uv, conf, chosen = net.predict_located(ims, [c, []])
+    per = [net.predict_recentred([ims[0]], [b]) for b in c]
+    k = int(np.argmax([p[1].mean() for p in per]))
+    assert chosen[0] == c[k] and np.allclose(uv[0], per[k][0][0]) and np.allclose(conf[0], per[k][1][0])
+    assert chosen[1] is None and np.isnan(uv[1]).all() and (conf[1] == 0).all()
+
+
+def test_negative_keypoint_crops_have_no_joints_inside(tmp_path):
+    import torch
+
+    from hoi_core.models.configs import keypoint_config
+    from hoi_core.train import views2d
+    ds = _tiny_dataset(tmp_path / "ds", n_frames=2, n_views=2, size=64)
+    bank = views2d.ViewBank(views2d._frames(ds, "train"))
+    cfg = keypoint_config("tiny")
+    gen = torch.Generator().manual_seed(0)
+    idx = np.zeros(400, int)
+    crops, uv, in_crop, vis, boxes = views2d._kp_batch(bank, idx, cfg, gen, True, "cpu")
+    b = bank.boxes[0]
+    far = np.hypot(boxes[:, 0] - 0.5 * (b[0] + b[2]), boxes[:, 1] - 0.5 * (b[1] + b[3])) > 0.9 * boxes[:, 2]
+    frac = far.mean()
+    assert 0.04 < frac < 0.2, frac                  # KP_NEGATIVE_FRAC = 0.1 of the crops moved off the hand
+    assert not vis[torch.from_numpy(far)].any()     # no joint of the hand disc is visible in them
