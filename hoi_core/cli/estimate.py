@@ -2,7 +2,7 @@
 image-only reconstruction (docs/estimate.md)."""
 from __future__ import annotations
 
-from hoi_core.cli.args import positive_int
+from hoi_core.cli.args import non_negative_int, positive_int
 
 import json
 from pathlib import Path
@@ -40,7 +40,7 @@ def register(sub):
                                   "hoi_core/train/synth_views.py.")
     p.add_argument("--n", type=positive_int, required=True, help="number of views")
     p.add_argument("--out", required=True, help="bank file to write (.npz)")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=non_negative_int, default=0)
     p.add_argument("--size", type=positive_int, default=256, help="square image side in px (default 256, "
                                                                   "the training renders')")
     p.add_argument("--side", choices=("right", "left"), default="right")

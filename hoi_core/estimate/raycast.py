@@ -154,6 +154,12 @@ class Raycaster:
         faces[v0:v1, u0:u1] = tri_box.reshape(v1 - v0, u1 - u0)
         return labels, depth, faces
 
+    def occluded(self, origins, directions) -> np.ndarray:
+        """(N,) bool: whether each ray (world origins (N,3), directions (N,3)) hits any triangle
+        (shadow rays)."""
+        return np.asarray(self._rmi.intersects_any(np.asarray(origins, np.float64),
+                                                   np.asarray(directions, np.float64)), bool)
+
     def render_views(self, cameras) -> list[tuple[np.ndarray, np.ndarray]]:
         """[(labels, depth)] for a list of camera dicts with ``K``, ``cTw``, ``width``, ``height``."""
         return [self.render(c["K"], c["cTw"], c["width"], c["height"]) for c in cameras]

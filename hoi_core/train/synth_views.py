@@ -2,7 +2,8 @@
 
 The Blender renders are exact but slow on a CPU (~7 s a view at 256², 16 samples), so the keypoint
 network had seen ~100 distinct grasps and over-fitted them (docs/estimate.md). This generator makes
-views of the same kind in ~10 ms each, in the project's own conventions, from the project's own parts:
+views of the same kind in ~0.1 s each on one core, in the project's own conventions, from the project's
+own parts:
 
 - **hand**: the articulated :class:`~hoi_core.hand.model.HandModel` (the renderer's hand), θ drawn
   from the grasp pose prior (``hand/data/grasp_pose_prior.npz``, a Gaussian of our synthesised grasps)
@@ -152,8 +153,7 @@ def _shade(scene: _Scene, K, cTw, W: int, H: int, rng, window=None) -> tuple[np.
     lit = np.ones(len(pw), bool)
     if rng.random() < 0.8:
         o = pw + n * 1e-4
-        h = scene.rc._rmi.intersects_any(o, np.broadcast_to(key, o.shape))
-        lit = ~np.asarray(h, bool)
+        lit = ~scene.rc.occluded(o, np.broadcast_to(key, o.shape))
     part = scene.face_part[ti]
     albedo = np.zeros((len(pw), 3))
     rough = np.zeros(len(pw))
