@@ -82,15 +82,16 @@ def test_reconstruct_from_images_alone_meets_a_quality_floor(rendered, tmp_path)
     gt = gt_meshes_h(rendered["frame"])
     m = evaluate_pair((res.hand.vertices, res.hand.faces), gt["hand"], (res.object.vertices, res.object.faces),
                       gt["object"], align="hand-frame", n=10000, seed=0)
-    # Floors set from this frame's measured values with the shipped (undertrained, CPU) 2D networks —
-    # MPJPE 101 mm, hand F@5mm 0.12, object F@10mm 0.23 (docs/estimate.md) — with margin: they catch a
-    # broken chain (a wrong camera convention or hand frame puts the hand metres away and scores 0),
-    # not a small regression. Raise them when better 2D networks ship.
-    assert mpjpe < 160.0, mpjpe
-    assert m["hand"]["fscore"]["5mm"] > 0.03, m["hand"]
-    assert m["object"]["fscore"]["10mm"] > 0.08, m["object"]
+    # Floors set from this frame's measured values with the shipped CPU 2D networks (round 4,
+    # docs/estimate.md) — MPJPE 32 mm, hand F@5mm 0.14, object F@10mm 0.33, joint centre 3 mm off (round 2
+    # gave 101 mm, 0.12, 0.23) — with about 2x margin: they catch a broken chain (a wrong camera convention
+    # or hand frame puts the hand metres away and scores 0) and a return to the round-2 hand, not a small
+    # regression. Raise them when better 2D networks ship.
+    assert mpjpe < 65.0, mpjpe
+    assert m["hand"]["fscore"]["5mm"] > 0.06, m["hand"]
+    assert m["object"]["fscore"]["10mm"] > 0.15, m["object"]
     centre = np.linalg.norm(res.joints_w.mean(0) - np.asarray(ann["hand"]["joints3d_world"]).mean(0))
-    assert centre < 0.12, centre
+    assert centre < 0.03, centre
     for k in ("segment_s", "keypoints_s", "triangulate_s", "fit_s", "hand_depth_s", "hull_s", "total_s"):
         assert k in res.timings
 
