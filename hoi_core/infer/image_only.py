@@ -153,11 +153,7 @@ class Views2D:
     conf: np.ndarray       # (V, 21) in [0, 1] (0 where no hand box)
     timings: dict = field(default_factory=dict)
     #: weight of the hand fit's silhouette and coverage terms for these masks (see NETWORK_SILHOUETTE_WEIGHT)
-    silhouette_weight: float = None
-
-    def __post_init__(self):
-        if self.silhouette_weight is None:
-            self.silhouette_weight = NETWORK_SILHOUETTE_WEIGHT
+    silhouette_weight: float = NETWORK_SILHOUETTE_WEIGHT
 
 
 def predict_2d(est: Estimator, views: list[ViewData]) -> Views2D:

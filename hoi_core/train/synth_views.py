@@ -102,11 +102,8 @@ class _Scene:
         for k in range(3):
             np.add.at(vn, F[:, k], fn)
         self.vn = vn / np.maximum(np.linalg.norm(vn, axis=1, keepdims=True), 1e-12)
-        self.fn = fn / np.maximum(np.linalg.norm(fn, axis=1, keepdims=True), 1e-12)
-        self.looks = []
+        self.looks = [look for _, _, _, look in parts]
         self.face_part = np.concatenate([np.full(len(f), i) for i, (_, f, _, _) in enumerate(parts)])
-        for _, _, _, look in parts:
-            self.looks.append(look)
 
 
 def _shade(scene: _Scene, K, cTw, W: int, H: int, rng, window=None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -326,19 +323,11 @@ class SynthBank:
 
     def __init__(self, rgb, mask, joints2d, in_image):
         self.rgb, self.mask, self.joints2d, self.in_image = rgb, mask, joints2d, in_image
+        from hoi_core.train.views2d import hand_targets
         n, H, W = mask.shape
         self.size = (H, W)
         self.names = [f"synthetic/{k:06d}" for k in range(n)]
-        boxes = np.full((n, 4), np.nan, np.float32)
-        for k, m in enumerate(mask):
-            ys, xs = np.nonzero(m == 1)
-            if len(xs) >= 30:
-                boxes[k] = (xs.min(), ys.min(), xs.max() + 1, ys.max() + 1)
-        self.boxes = boxes
-        u = np.clip(np.floor(joints2d[..., 0]).astype(int), 0, W - 1)
-        v = np.clip(np.floor(joints2d[..., 1]).astype(int), 0, H - 1)
-        lab = mask[np.arange(n)[:, None], v, u]
-        self.visible = in_image & (lab == 1)
+        self.boxes, self.visible = hand_targets(mask, joints2d, in_image)
 
     def __len__(self):
         return len(self.rgb)

@@ -61,22 +61,27 @@ class ViewBank:
         self.joints2d = np.stack(j2d)
         self.in_image = np.stack(inimg)
         self.names = names
-        H, W = size
-        self.size = (H, W)
-        boxes = np.full((len(rgb), 4), np.nan, np.float32)
-        for k, m in enumerate(self.mask):
-            ys, xs = np.nonzero(m == 1)
-            if len(xs) >= 30:
-                boxes[k] = (xs.min(), ys.min(), xs.max() + 1, ys.max() + 1)
-        self.boxes = boxes
-        # visibility: the joint's pixel is labelled hand (not hidden by the object or a distractor)
-        u = np.clip(np.floor(self.joints2d[..., 0]).astype(int), 0, W - 1)
-        v = np.clip(np.floor(self.joints2d[..., 1]).astype(int), 0, H - 1)
-        lab = self.mask[np.arange(len(rgb))[:, None], v, u]
-        self.visible = self.in_image & (lab == 1)
+        self.size = tuple(size)
+        self.boxes, self.visible = hand_targets(self.mask, self.joints2d, self.in_image)
 
     def __len__(self):
         return len(self.rgb)
+
+
+def hand_targets(mask: np.ndarray, joints2d: np.ndarray, in_image: np.ndarray):
+    """(boxes (N, 4) = x0, y0, x1, y1 of the hand pixels, NaN where fewer than 30; visible (N, 21): the
+    joint is in the image and its pixel is labelled hand, not hidden by the object or a distractor) of
+    label maps (N, H, W) and joints (N, 21, 2) — the rendered banks' and the synthetic views'."""
+    n, H, W = mask.shape
+    boxes = np.full((n, 4), np.nan, np.float32)
+    for k, m in enumerate(mask):
+        ys, xs = np.nonzero(m == 1)
+        if len(xs) >= 30:
+            boxes[k] = (xs.min(), ys.min(), xs.max() + 1, ys.max() + 1)
+    u = np.clip(np.floor(joints2d[..., 0]).astype(int), 0, W - 1)
+    v = np.clip(np.floor(joints2d[..., 1]).astype(int), 0, H - 1)
+    lab = mask[np.arange(n)[:, None], v, u]
+    return boxes, in_image & (lab == 1)
 
 
 def _frames(datasets, split):
@@ -186,6 +191,11 @@ def iou_per_class(pred: np.ndarray, target: np.ndarray, n_classes: int = 5) -> t
     return inter, union
 
 
+def _check_synthetic_frac(synthetic_frac) -> None:
+    if not (np.isfinite(synthetic_frac) and 0.0 <= synthetic_frac <= 1.0):
+        raise InputError(f"--synthetic-frac {synthetic_frac}: must be in [0, 1]")
+
+
 def train_segmenter(datasets, out, preset="cpu", steps=3000, batch=8, lr=2e-3, seed=0, split="train",
                     resume=False, ckpt_every=200, log_every=20, device="auto", overrides=None, quiet=False,
                     crop=160, stop_after: int | None = None, init=None, synthetic=None,
@@ -198,8 +208,7 @@ def train_segmenter(datasets, out, preset="cpu", steps=3000, batch=8, lr=2e-3, s
     from hoi_core.models.segmenter import Segmenter
 
     _check_schedule(steps, batch, lr)
-    if not (np.isfinite(synthetic_frac) and 0.0 <= synthetic_frac <= 1.0):
-        raise InputError(f"--synthetic-frac {synthetic_frac}: must be in [0, 1]")
+    _check_synthetic_frac(synthetic_frac)
     run = prepare_run(out, resume)
     dev = resolve_device(device)
     t0 = time.perf_counter()
@@ -379,8 +388,7 @@ def train_keypoints(datasets, out, preset="cpu", steps=3000, batch=16, lr=2e-3, 
     from hoi_core.models.keypoints import KeypointNet
 
     _check_schedule(steps, batch, lr)
-    if not (np.isfinite(synthetic_frac) and 0.0 <= synthetic_frac <= 1.0):
-        raise InputError(f"--synthetic-frac {synthetic_frac}: must be in [0, 1]")
+    _check_synthetic_frac(synthetic_frac)
     if not datasets and synthetic is None:
         raise InputError("give --dataset, --synthetic, or both")
     run = prepare_run(out, resume)
